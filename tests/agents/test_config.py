@@ -33,6 +33,7 @@ def test_variants_carry_the_papers_names_and_differ_from_the_baseline_in_one_con
         "mp_drqv2_dr_visual": {"train_dr"},
     }
     assert all(c.variant == name for name, c in VARIANTS.items())
+    assert (VARIANTS["mp_drqv2_dr_dynamics"].train_dr, VARIANTS["mp_drqv2_dr_visual"].train_dr) == ("dynamics", "visual")
 
 
 def test_drtd3_has_one_step_returns_and_a_fixed_std():

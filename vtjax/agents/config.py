@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 
 FUSIONS = ("multipath", "singlepath")
-TRAIN_DR = (None, "dr_dynamics", "dr_visual")
+TRAIN_DR = (None, "dynamics", "visual")  # the `dr` names of vtjax.make
 IMAGE_SENSORS = ("camera", "tactile")
 SENSORS = ("camera", "tactile", "proprio")
 
@@ -27,7 +27,7 @@ class AgentConfig:
     tactile_gate: bool = False  # hard contact gate on the tactile features (paper IV-A).
     tactile_aug: bool = True  # random shift on tactile images as well as camera images.
     camera_dropout: float = 0.0  # fraction of training interactions with the camera zeroed.
-    train_dr: str | None = None  # domain randomisation for the training env (None, "dr_dynamics", "dr_visual").
+    train_dr: str | None = None  # training-env domain randomisation, passed as vtjax.make(dr=...).
 
     # Networks (DrQ-v2).
     feature_dim: int = 50
@@ -71,8 +71,8 @@ VARIANTS: dict[str, AgentConfig] = {
     "drtd3": dataclasses.replace(
         _BASE, variant="drtd3", nstep=1, stddev_schedule=(DRTD3_STDDEV, DRTD3_STDDEV, 1)
     ),
-    "mp_drqv2_dr_dynamics": dataclasses.replace(_BASE, variant="mp_drqv2_dr_dynamics", train_dr="dr_dynamics"),
-    "mp_drqv2_dr_visual": dataclasses.replace(_BASE, variant="mp_drqv2_dr_visual", train_dr="dr_visual"),
+    "mp_drqv2_dr_dynamics": dataclasses.replace(_BASE, variant="mp_drqv2_dr_dynamics", train_dr="dynamics"),
+    "mp_drqv2_dr_visual": dataclasses.replace(_BASE, variant="mp_drqv2_dr_visual", train_dr="visual"),
 }
 
 
