@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vtjax.agents import replay
+from vtjax.agents import frame_stack, replay
 
 SPEC = {
     "camera": jax.ShapeDtypeStruct((1, 1, 1), jnp.uint8),
@@ -100,6 +100,19 @@ def test_stacks_and_returns_match_the_hand_computed_episode(across_reset):
     }
 
 
+def test_replay_stacks_equal_the_stacks_the_agent_acted_on(across_reset):
+    stack = frame_stack.init(frame([10]), 3)
+    acted = [frame_stack.stack_frames(stack)]
+    for next_id, _, _, done, _ in EPISODE_A + EPISODE_B:
+        stack = frame_stack.push(stack, frame([next_id]), jnp.array([done]))
+        acted.append(frame_stack.stack_frames(stack))
+    slots = jnp.array([0, 1, 2, 4, 5, 6])  # the frames acted on (slot 3 holds A's final frame)
+    stored = replay.gather(across_reset, jnp.zeros_like(slots), slots)["obs"]
+    for i, obs in enumerate(acted):
+        for key, value in obs.items():
+            np.testing.assert_array_equal(stored[key][i], value[0])
+
+
 @pytest.fixture(scope="module")
 def wrapped(across_reset, jit_add):
     # Frames 23..26 go to logical slots 7..10, i.e. physical 7, 0, 1, 2: the ring wraps.
@@ -154,8 +167,9 @@ def reference_transitions(episodes, written, capacity, stack, nstep, gamma):
     return out
 
 
-def test_parallel_envs_with_different_episode_lengths_match_the_episode_reference(jit_add):
-    capacity, stack, nstep, gamma = 13, 3, 3, 0.9
+@pytest.mark.parametrize("stack, nstep", [(3, 3), (3, 1), (1, 2)])  # DrQ-v2, DrTD3, no stacking
+def test_parallel_envs_with_different_episode_lengths_match_the_episode_reference(jit_add, stack, nstep):
+    capacity, gamma = 13, 0.9
     lengths = [[4, 3, 5, 6, 2, 7, 9], [6, 5, 3, 4, 5, 3, 9]]  # each ring wraps twice
     buffer = replay.init(SPEC, 1, num_envs=2, capacity=2 * capacity, frame_stack=stack, nstep=nstep, discount=gamma)
     rng = np.random.default_rng(0)
