@@ -1,0 +1,285 @@
+"""Analytic ray-primitive intersection, dense over rays x geoms, pure JAX.
+
+Every primitive is a closed solid in its geom frame. ``_interval_<type>(o, d, size)``
+returns the parameter interval ``[t_near, t_far]`` along ``o + t d`` (``d`` unit length)
+inside the solid, empty (``t_near > t_far``) on a miss. A ray's distance to a solid is
+``max(t_near, 0)`` when ``t_far >= 0``: the entry distance, or 0 when the origin is
+already inside (a tactile ray starting inside an object sees it at depth 0).
+
+Solids, in the geom frame (MuJoCo sizes):
+- plane: the half-space z <= 0, limited to |x| <= size[0], |y| <= size[1] where those are
+  > 0 (MuJoCo renders a plane of that extent); size 0 means infinite. A plane is seen from
+  its front side (z > 0) only, as in ``mj_ray``.
+- sphere (r), capsule (r, half-length), ellipsoid (3 radii), cylinder (r, half-length),
+  box (3 half-sizes): the usual solids.
+- mesh: the convex polytope ``normal . x <= offset`` of the mesh's faces (see Scene).
+
+:func:`cast` computes each type group as one batched op over ``[n_rays, n_geoms_of_type]``,
+takes the nearest hit, and evaluates the surface normal only at the winning geom.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from vtjax.render.scene import BOX, CAPSULE, CYLINDER, ELLIPSOID, MESH, PLANE, SPHERE, Scene
+
+_EPS = 1e-9  # smaller |direction component| counts as parallel
+_INF = jnp.inf
+
+
+@struct.dataclass
+class Hit:
+    """Nearest hit of each ray.
+
+    Attributes:
+        dist_m: ``[n]`` distance along the (unit) ray to the nearest solid, inf on a miss.
+        geom_id: ``[n]`` int32 model geom id of that solid, -1 on a miss.
+        normal: ``[n, 3]`` unit outward surface normal at the hit, world frame (zeros on a miss).
+    """
+
+    dist_m: jnp.ndarray
+    geom_id: jnp.ndarray
+    normal: jnp.ndarray
+
+
+def _safe(x):
+    """x with |x| >= _EPS, keeping its sign (0 counts as positive)."""
+    return jnp.where(jnp.abs(x) < _EPS, jnp.where(x < 0, -_EPS, _EPS), x)
+
+
+def _slab(o, d, lo, hi):
+    """Interval of t with lo <= o + t d <= hi, per component; d == 0 handled."""
+    inv = 1.0 / _safe(d)
+    t1, t2 = (lo - o) * inv, (hi - o) * inv
+    t_near, t_far = jnp.minimum(t1, t2), jnp.maximum(t1, t2)
+    parallel = jnp.abs(d) < _EPS
+    inside = (o >= lo) & (o <= hi)
+    t_near = jnp.where(parallel, jnp.where(inside, -_INF, _INF), t_near)
+    t_far = jnp.where(parallel, jnp.where(inside, _INF, -_INF), t_far)
+    return t_near, t_far
+
+
+def _quadric(a, b, c):
+    """Interval where a t^2 + 2 b t + c <= 0 for a > 0 (empty if no real roots)."""
+    disc = b * b - a * c
+    sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+    hit = disc >= 0
+    return jnp.where(hit, (-b - sq) / a, _INF), jnp.where(hit, (-b + sq) / a, -_INF)
+
+
+def _interval_plane(o, d, size):
+    t0 = -o[..., 2] / _safe(d[..., 2])
+    down = d[..., 2] < 0
+    t_near = jnp.where(down, t0, -_INF)
+    t_far = jnp.where(down, _INF, jnp.where(jnp.abs(d[..., 2]) < _EPS, jnp.where(o[..., 2] <= 0, _INF, -_INF), t0))
+    # Only the front face counts: a ray that starts below the surface sees nothing.
+    front = o[..., 2] >= 0
+    t_near = jnp.where(front, t_near, _INF)
+    # Finite extent: the entry point must lie on the rendered rectangle.
+    p = o + jnp.maximum(t_near, 0.0)[..., None] * d
+    inside_x = (size[..., 0] <= 0) | (jnp.abs(p[..., 0]) <= size[..., 0])
+    inside_y = (size[..., 1] <= 0) | (jnp.abs(p[..., 1]) <= size[..., 1])
+    t_near = jnp.where(inside_x & inside_y, t_near, _INF)
+    return t_near, t_far
+
+
+def _interval_sphere(o, d, size):
+    r = size[..., 0]
+    return _quadric(jnp.ones_like(r), jnp.sum(o * d, -1), jnp.sum(o * o, -1) - r * r)
+
+
+def _interval_ellipsoid(o, d, size):
+    os, ds = o / size, d / size
+    return _quadric(jnp.sum(ds * ds, -1), jnp.sum(os * ds, -1), jnp.sum(os * os, -1) - 1.0)
+
+
+def _interval_infinite_cylinder(o, d, r):
+    """Interval inside x^2 + y^2 <= r^2 (all t when the ray is parallel to z and inside)."""
+    a = d[..., 0] ** 2 + d[..., 1] ** 2
+    b = o[..., 0] * d[..., 0] + o[..., 1] * d[..., 1]
+    c = o[..., 0] ** 2 + o[..., 1] ** 2 - r * r
+    parallel = a < _EPS
+    t_near, t_far = _quadric(jnp.where(parallel, 1.0, a), b, c)
+    t_near = jnp.where(parallel, jnp.where(c <= 0, -_INF, _INF), t_near)
+    t_far = jnp.where(parallel, jnp.where(c <= 0, _INF, -_INF), t_far)
+    return t_near, t_far
+
+
+def _interval_cylinder(o, d, size):
+    r, h = size[..., 0], size[..., 1]
+    s_near, s_far = _interval_infinite_cylinder(o, d, r)
+    z_near, z_far = _slab(o[..., 2], d[..., 2], -h, h)
+    return jnp.maximum(s_near, z_near), jnp.minimum(s_far, z_far)
+
+
+def _interval_capsule(o, d, size):
+    r, h = size[..., 0], size[..., 1]
+    c_near, c_far = _interval_cylinder(o, d, size)
+    pieces = [(c_near, c_far)]
+    for sign in (-1.0, 1.0):
+        oc = o.at[..., 2].add(-sign * h)
+        pieces.append(_quadric(jnp.ones_like(r), jnp.sum(oc * d, -1), jnp.sum(oc * oc, -1) - r * r))
+    # A capsule is convex, so the union of its pieces' intervals along a line is an interval.
+    t_near = jnp.min(jnp.stack([jnp.where(n <= f, n, _INF) for n, f in pieces]), axis=0)
+    t_far = jnp.max(jnp.stack([jnp.where(n <= f, f, -_INF) for n, f in pieces]), axis=0)
+    return t_near, t_far
+
+
+def _interval_box(o, d, size):
+    t_near, t_far = _slab(o, d, -size, size)
+    return jnp.max(t_near, -1), jnp.min(t_far, -1)
+
+
+def _interval_polytope(o, d, normals, offsets):
+    """Interval inside ``normals . x <= offsets``; o, d ``[..., 3]``, normals ``[..., F, 3]``."""
+    denom = jnp.sum(normals * d[..., None, :], -1)
+    num = offsets - jnp.sum(normals * o[..., None, :], -1)
+    t = num / _safe(denom)
+    parallel = jnp.abs(denom) < _EPS
+    t_near = jnp.max(jnp.where(~parallel & (denom < 0), t, -_INF), -1)
+    t_far = jnp.min(jnp.where(~parallel & (denom > 0), t, _INF), -1)
+    outside = jnp.any(parallel & (num < 0), -1)
+    return jnp.where(outside, _INF, t_near), jnp.where(outside, -_INF, t_far)
+
+
+def _normalize(v):
+    return v / jnp.maximum(jnp.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def _normal_plane(p, size):
+    return jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0], p.dtype), p.shape)
+
+
+def _normal_sphere(p, size):
+    return _normalize(p)
+
+
+def _normal_ellipsoid(p, size):
+    return _normalize(p / (size * size))
+
+
+def _normal_capsule(p, size):
+    axis_z = jnp.clip(p[..., 2], -size[..., 1], size[..., 1])
+    return _normalize(p.at[..., 2].add(-axis_z))
+
+
+def _normal_cylinder(p, size):
+    r, h = size[..., 0], size[..., 1]
+    rho = jnp.sqrt(p[..., 0] ** 2 + p[..., 1] ** 2)
+    on_cap = jnp.abs(jnp.abs(p[..., 2]) - h) < jnp.abs(rho - r)
+    side = _normalize(p.at[..., 2].set(0.0))
+    cap = jnp.zeros_like(p).at[..., 2].set(jnp.where(p[..., 2] < 0, -1.0, 1.0))
+    return jnp.where(on_cap[..., None], cap, side)
+
+
+def _normal_box(p, size):
+    axis = jnp.argmax(jnp.abs(p) - size, axis=-1)
+    one_hot = jax.nn.one_hot(axis, 3, dtype=p.dtype)
+    return one_hot * jnp.where(p < 0, -1.0, 1.0)
+
+
+def _normal_polytope(p, normals, offsets):
+    face = jnp.argmax(jnp.sum(normals * p[..., None, :], -1) - offsets, axis=-1)
+    return jnp.take_along_axis(normals, face[..., None, None], axis=-2)[..., 0, :]
+
+
+_INTERVAL = {PLANE: _interval_plane, SPHERE: _interval_sphere, CAPSULE: _interval_capsule,
+             ELLIPSOID: _interval_ellipsoid, CYLINDER: _interval_cylinder, BOX: _interval_box}
+_NORMAL = {PLANE: _normal_plane, SPHERE: _normal_sphere, CAPSULE: _normal_capsule,
+           ELLIPSOID: _normal_ellipsoid, CYLINDER: _normal_cylinder, BOX: _normal_box}
+
+
+def interval(geom_type: int, o_local, d_local, size=None, normals=None, offsets=None):
+    """``(t_near, t_far)`` of rays ``o_local + t d_local`` (geom frame) through one solid type.
+
+    Shapes broadcast: ``o_local, d_local [..., 3]``, ``size [..., 3]`` (or ``normals
+    [..., F, 3]``, ``offsets [..., F]`` for meshes). Empty interval (``t_near > t_far``) on a miss.
+    """
+    if geom_type == MESH:
+        return _interval_polytope(o_local, d_local, normals, offsets)
+    return _INTERVAL[geom_type](o_local, d_local, size)
+
+
+def distance(t_near, t_far):
+    """Distance to the solid from an interval: entry distance, 0 if inside, inf on a miss."""
+    hit = (t_far >= 0) & (t_near <= t_far)
+    return jnp.where(hit, jnp.maximum(t_near, 0.0), _INF)
+
+
+def _group_candidates(scene: Scene, ids, geom_xpos, cull, max_per_type):
+    """Indices (into ``ids``) of at most ``max_per_type`` geoms nearest the cull sphere."""
+    if cull is None or max_per_type is None or len(ids) <= max_per_type:
+        return None
+    center, radius = cull
+    ids_arr = jnp.asarray(ids)
+    gap = jnp.linalg.norm(geom_xpos[ids_arr] - center, axis=-1) - scene.geom_rbound[ids_arr] - radius
+    return jax.lax.top_k(-gap, max_per_type)[1]
+
+
+def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull=None, max_per_type=None) -> Hit:
+    """Nearest hit of each ray against the scene's geoms.
+
+    Args:
+        scene: static geometry (which geoms, grouped by type).
+        geom_xpos: ``[ngeom, 3]`` geom positions, world frame (m).
+        geom_xmat: ``[ngeom, 3, 3]`` (or ``[ngeom, 9]``) geom orientations, world frame.
+        origins: ``[n, 3]`` ray origins, world frame (m).
+        dirs: ``[n, 3]`` unit ray directions, world frame.
+        geom_mask: optional ``[ngeom]`` bool, False hides a geom (a dynamic visibility mask).
+        cull: optional ``(center[3], radius)`` sphere (m) that contains every ray segment of
+            interest; with ``max_per_type`` only the ``max_per_type`` geoms of each type
+            whose bounding spheres are nearest it are tested (planes always). Exact as long as
+            no more than that many geoms of one type overlap the sphere.
+        max_per_type: see ``cull``; static int.
+
+    Returns:
+        :class:`Hit` with ``[n]`` distances (m), geom ids and ``[n, 3]`` world normals.
+    """
+    geom_xpos = jnp.asarray(geom_xpos, jnp.float32)
+    geom_xmat = jnp.reshape(jnp.asarray(geom_xmat, jnp.float32), (-1, 3, 3))
+    origins = jnp.asarray(origins, jnp.float32)
+    dirs = jnp.asarray(dirs, jnp.float32)
+    n = origins.shape[0]
+
+    best = []  # per group: (dist[n], geom_id[n], normal_world[n, 3])
+    for geom_type, ids in scene.groups:
+        ids_arr = jnp.asarray(ids, jnp.int32)
+        mesh_rows = jnp.arange(len(ids))
+        pick = _group_candidates(scene, ids, geom_xpos, cull, max_per_type) if geom_type != PLANE else None
+        if pick is not None:
+            ids_arr, mesh_rows = ids_arr[pick], mesh_rows[pick]
+        pos, mat, size = geom_xpos[ids_arr], geom_xmat[ids_arr], scene.geom_size[ids_arr]
+        # Rays into each geom's frame: x_local = R^T (x - p).
+        o_l = jnp.einsum("gji,ngj->ngi", mat, origins[:, None, :] - pos[None])
+        d_l = jnp.einsum("gji,nj->ngi", mat, dirs)
+        if geom_type == MESH:
+            normals, offsets = scene.mesh_normals[mesh_rows], scene.mesh_offsets[mesh_rows]
+            t = distance(*_interval_polytope(o_l, d_l, normals[None], offsets[None]))
+        else:
+            t = distance(*_INTERVAL[geom_type](o_l, d_l, size[None]))
+        if geom_mask is not None:
+            t = jnp.where(jnp.asarray(geom_mask)[ids_arr][None], t, _INF)
+        k = jnp.argmin(t, axis=1)
+        rows = jnp.arange(n)
+        t_k = t[rows, k]
+        p_l = o_l[rows, k] + jnp.where(jnp.isfinite(t_k), t_k, 0.0)[:, None] * d_l[rows, k]
+        if geom_type == MESH:
+            n_l = _normal_polytope(p_l, normals[k], offsets[k])
+        else:
+            n_l = _NORMAL[geom_type](p_l, size[k])
+        n_w = jnp.einsum("nij,nj->ni", mat[k], n_l)
+        best.append((t_k, ids_arr[k], n_w))
+
+    if not best:
+        return Hit(jnp.full((n,), _INF), jnp.full((n,), -1, jnp.int32), jnp.zeros((n, 3)))
+    dist = jnp.stack([b[0] for b in best], axis=1)
+    g = jnp.argmin(dist, axis=1)
+    rows = jnp.arange(n)
+    dist_m = dist[rows, g]
+    hit = jnp.isfinite(dist_m)
+    geom_id = jnp.where(hit, jnp.stack([b[1] for b in best], axis=1)[rows, g], -1)
+    normal = jnp.where(hit[:, None], jnp.stack([b[2] for b in best], axis=1)[rows, g], 0.0)
+    return Hit(dist_m, geom_id.astype(jnp.int32), normal)
