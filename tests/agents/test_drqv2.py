@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from vtjax.agents import drqv2, make_config
+from vtjax.agents.networks import MultimodalEncoder
 
 from .conftest import ACTION_SIZE
 
@@ -70,7 +71,7 @@ def test_critic_step_trains_encoder_and_critic_but_not_the_actor(gated_state, ba
 
 
 def test_actor_step_trains_only_the_actor(gated_state, batch, jit_update_actor):
-    features = drqv2.MultimodalEncoder("multipath", True).apply(gated_state.params["encoder"], batch["obs"])
+    features = MultimodalEncoder("multipath", True).apply(gated_state.params["encoder"], batch["obs"])
     new, metrics = jit_update_actor(gated_state, features, jax.random.key(6), 0)
     assert leaves_equal(new.params["encoder"], gated_state.params["encoder"])
     assert leaves_equal(new.params["critic"], gated_state.params["critic"])

@@ -47,6 +47,10 @@ def _networks(config: AgentConfig, action_size: int):
     )
 
 
+def _adam(config: AgentConfig) -> optax.GradientTransformation:
+    return optax.adam(config.lr)
+
+
 def stddev(config: AgentConfig, step) -> jax.Array:
     """Exploration std at agent `step`: DrQ-v2's linear(init, final, duration) schedule."""
     init_std, final_std, duration = config.stddev_schedule
@@ -87,7 +91,7 @@ def init(key: jax.Array, config: AgentConfig, obs_spec: dict, action_size: int) 
         "actor": actor.init(k_actor, features),
         "critic": critic.init(k_critic, features, jnp.zeros((1, action_size))),
     }
-    adam = optax.adam(config.lr)
+    adam = _adam(config)
     return AgentState(
         params=params,
         critic_target=params["critic"],
@@ -149,7 +153,7 @@ def update_critic(state: AgentState, batch: dict, key: jax.Array, step) -> tuple
 
     trained = {"encoder": params["encoder"], "critic": params["critic"]}
     (loss, (features, q1, q2)), grads = jax.value_and_grad(loss_fn, has_aux=True)(trained)
-    adam = optax.adam(config.lr)
+    adam = _adam(config)
     new_params, new_opt = dict(params), dict(state.opt_state)
     for name in trained:
         updates, new_opt[name] = adam.update(grads[name], state.opt_state[name], params[name])
@@ -176,7 +180,7 @@ def update_actor(state: AgentState, features: jax.Array, key: jax.Array, step) -
         return -jnp.mean(jnp.minimum(q1, q2))
 
     loss, grads = jax.value_and_grad(loss_fn)(state.params["actor"])
-    updates, actor_opt = optax.adam(config.lr).update(grads, state.opt_state["actor"], state.params["actor"])
+    updates, actor_opt = _adam(config).update(grads, state.opt_state["actor"], state.params["actor"])
     params = {**state.params, "actor": optax.apply_updates(state.params["actor"], updates)}
     opt_state = {**state.opt_state, "actor": actor_opt}
     return state.replace(params=params, opt_state=opt_state), {"actor_loss": loss, "stddev": std}

@@ -17,14 +17,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-IMAGE_KEYS = ("camera", "tactile")
+from vtjax.agents.config import IMAGE_SENSORS
 
 
 def stack_frames(frames: dict) -> dict:
     """frames[key][..., S, *shape] (oldest first) -> the agent's stacked observation."""
     obs = {}
     for key, value in frames.items():
-        if key in IMAGE_KEYS:
+        if key in IMAGE_SENSORS:
             value = jnp.moveaxis(value, -4, -2)  # [..., S, H, W, C] -> [..., H, W, S, C]
             obs[key] = value.reshape(value.shape[:-2] + (-1,))
         elif key == "contact":
