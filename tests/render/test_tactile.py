@@ -94,6 +94,9 @@ def _analytic(name, penetration):
 
 
 def test_defaults(sensor):
+    import vtjax.render
+
+    assert vtjax.render.imprint is T.imprint and vtjax.render.contact_signal is T.contact_signal
     assert sensor.membrane_m == pytest.approx(2 * AZ)
     assert T.DEFAULT_RESOLUTION == 84
     assert T.DEFAULT_CONTACT_THRESHOLD_M == pytest.approx(1e-4)
