@@ -7,7 +7,8 @@ persistent cache makes a second run of the suite skip most compilation.
 import os
 import pathlib
 
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path(__file__).resolve().parent.parent / ".jax_cache"))
+# A per-user cache outside the checkout, so a fresh clone on the same machine (CI) reuses it.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "vtjax" / "jax"))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import vtjax  # noqa: E402,F401  (sets XLA_FLAGS before the backend starts)

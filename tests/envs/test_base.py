@@ -1,0 +1,124 @@
+"""Env.reset / Env.step: MJX physics against C MuJoCo, batching, auto-reset, determinism."""
+
+import copy
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import vtjax
+from vtjax.envs import panda
+
+
+def _c_model(env, sys):
+    """A C MuJoCo copy of env.mj_model with this episode's randomised fields written in."""
+    m = copy.deepcopy(env.mj_model)
+    for field, value in sys.items():
+        getattr(m, field)[...] = np.asarray(value)
+    return m
+
+
+def test_mjx_matches_c_mujoco(compiled):
+    """Same initial state, same per-substep controls: MJX and mj_step give the same trajectory."""
+    env = compiled.env
+    state = jax.jit(env.reset)(jax.random.key(3))
+    rng = np.random.default_rng(0)
+    m = _c_model(env, state.info["sys"])
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(state.data.qpos)
+    d.qvel[:] = np.asarray(state.data.qvel)
+    d.mocap_pos[:] = np.asarray(state.data.mocap_pos)
+    d.mocap_quat[:] = np.asarray(state.data.mocap_quat)
+    d.ctrl[:] = np.asarray(state.data.ctrl)
+    d.eq_active[:] = np.asarray(state.data.eq_active)
+    mujoco.mj_forward(m, d)
+    data = state.data
+    max_err = 0.0
+    for _ in range(4):
+        action = jnp.asarray(rng.uniform(-1, 1, env.action_size), jnp.float32)
+        data, ctrls = compiled.physics_step(state.info["sys"], data, action, state.info["q_home"])
+        for ctrl in np.asarray(ctrls):
+            d.ctrl[:] = ctrl
+            mujoco.mj_step(m, d)
+        err = np.max(np.abs(np.asarray(data.qpos) - d.qpos))
+        max_err = max(max_err, err)
+    # float32 MJX against float64 C over 40 substeps of a moving arm.
+    assert max_err < 2e-3, max_err
+    assert np.abs(np.asarray(data.qpos) - d.qpos)[:7].max() < 2e-3
+
+
+def test_batched_reset_shapes_and_dtypes(compiled):
+    env = compiled.env
+    state = compiled.reset(compiled.keys())
+    n_prop = 18 if env.name == "tactile_lift" else 14
+    assert state.obs["proprio"].shape == (4, n_prop)
+    assert state.obs["proprio"].dtype == jnp.float32
+    assert state.reward.shape == (4,) and state.done.dtype == jnp.bool_
+    assert np.all(np.isfinite(np.asarray(state.obs["proprio"])))
+    # The robot starts at robosuite's init_qpos with std 0.02 noise.
+    q = np.asarray(state.data.qpos[:, :7])
+    assert np.all(np.abs(q - panda.INIT_QPOS) < 0.1)
+    assert np.std(q - panda.INIT_QPOS) == pytest.approx(0.02, abs=0.012)
+
+
+def test_identical_keys_identical_states_and_distinct_keys_differ(compiled):
+    keys = compiled.keys(seed=1)
+    same = jnp.stack([keys[0], keys[0], keys[1], keys[2]])
+    s = compiled.reset(same)
+    s = compiled.step(s, jnp.zeros((4, compiled.env.action_size)))
+    qpos = np.asarray(s.data.qpos)
+    np.testing.assert_array_equal(qpos[0], qpos[1])
+    assert not np.allclose(qpos[0], qpos[2])
+
+
+def test_step_is_finite_and_counts(compiled):
+    env = compiled.env
+    s = compiled.reset(compiled.keys(seed=2))
+    a = jax.random.uniform(jax.random.key(0), (4, env.action_size), minval=-1, maxval=1)
+    s = compiled.step(s, a)
+    assert np.all(np.asarray(s.info["step"]) == 1)
+    assert np.all(np.isfinite(np.asarray(s.reward)))
+    assert np.all(np.asarray(s.reward) >= 0) and np.all(np.asarray(s.reward) <= 1.0)
+
+
+def test_auto_reset_at_horizon_keeps_episode_metrics(compiled):
+    """horizon=8: the 8th step is done, the state is a fresh episode, metrics keep the return."""
+    env = compiled.env
+    s = compiled.reset(compiled.keys(seed=4))
+    rewards = []
+    for t in range(8):
+        s = compiled.step(s, jnp.zeros((4, env.action_size)))
+        rewards.append(np.asarray(s.reward))
+        assert bool(np.all(np.asarray(s.done))) == (t == 7)
+    np.testing.assert_allclose(np.asarray(s.metrics["episode_return"]), np.sum(rewards, 0), rtol=1e-5)
+    assert np.all(np.asarray(s.metrics["return"]) == 0)
+    assert np.all(np.asarray(s.metrics["episodes"]) == 1)
+    assert np.all(np.asarray(s.info["step"]) == 0)
+    q = np.asarray(s.data.qpos[:, :7])
+    assert np.all(np.abs(q - panda.INIT_QPOS) < 0.1)
+    assert np.all(np.abs(np.asarray(s.data.qvel)) < 1e-6)
+
+
+def test_batch_step_equals_vmapped_step_across_a_reset():
+    env = vtjax.make("door", horizon=2)
+    keys = jax.random.split(jax.random.key(5), 3)
+    actions = jax.random.uniform(jax.random.key(6), (3, 3, env.action_size), minval=-1, maxval=1)
+
+    def roll(step_fn):
+        def body(s, a):
+            s = step_fn(s, a)
+            return s, s
+        return jax.lax.scan(body, jax.vmap(env.reset)(keys), actions)[1]
+
+    a = jax.jit(lambda: roll(jax.vmap(env.step)))()
+    b = jax.jit(lambda: roll(env.batch_step))()
+    assert np.asarray(a.done)[1].all() and not np.asarray(a.done)[0].any()
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x, y = jax.random.key_data(x), jax.random.key_data(y)
+        # Same computation, compiled differently (lax.cond vs select): float32 round-off only.
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+    # The final observation of the finished episode is kept for the replay.
+    assert not np.allclose(np.asarray(a.info["final_obs"]["proprio"][1]), np.asarray(a.obs["proprio"][1]))

@@ -1,0 +1,67 @@
+"""Environments: `make(task, sensors, dr, horizon)` -> a pure reset/step Env."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+from vtjax.envs.base import Env, State
+from vtjax.envs.tasks import TASK_CLASSES
+
+TASKS: tuple[str, ...] = ("tactile_reach", "door", "tactile_lift")
+SENSORS: tuple[str, ...] = ("camera", "tactile", "proprio")
+DR_MODES: tuple[str, ...] = ("dynamics", "visual")
+# Sensors and DR modes this build can produce (the renderer adds camera, tactile, visual).
+AVAILABLE_SENSORS: tuple[str, ...] = ("proprio",)
+AVAILABLE_DR: tuple[str, ...] = ("dynamics",)
+
+
+def _as_tuple(value: str | Iterable[str] | None, what: str) -> tuple[str, ...]:
+    if value is None:
+        return ()
+    if isinstance(value, str):
+        value = [v for v in value.replace("+", ",").split(",") if v]
+    try:
+        out = tuple(value)
+    except TypeError:
+        raise ValueError(f"{what} must be a string or a sequence of strings, got {value!r}") from None
+    for v in out:
+        if not isinstance(v, str):
+            raise ValueError(f"{what} must contain strings, got {v!r}")
+    return out
+
+
+def make(task: str, sensors: str | Iterable[str] = ("proprio",), dr: str | Iterable[str] | None = None,
+         horizon: int = 500, **task_kwargs) -> Env:
+    """Builds the environment of `task` (one of TASKS).
+
+    sensors: any of SENSORS ("camera", "tactile", "proprio"), as a tuple or "camera,proprio".
+    dr:      None, "dynamics", "visual", or a tuple of them: per-episode domain randomisation.
+    horizon: control steps per episode (20 Hz); 500 by default.
+    task_kwargs: task options (TactileReach: target="square" | "triangle" | "sphere").
+    """
+    if not isinstance(task, str) or task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
+    sensors = _as_tuple(sensors, "sensors")
+    if not sensors:
+        raise ValueError(f"at least one sensor is needed; valid sensors: {', '.join(SENSORS)}")
+    for s in sensors:
+        if s not in SENSORS:
+            raise ValueError(f"unknown sensor {s!r}; valid sensors: {', '.join(SENSORS)}")
+        if s not in AVAILABLE_SENSORS:
+            raise ValueError(f"sensor {s!r} needs the renderer, which this build lacks; available: "
+                             f"{', '.join(AVAILABLE_SENSORS)}")
+    if len(set(sensors)) != len(sensors):
+        raise ValueError(f"sensors listed twice: {sensors!r}")
+    dr = _as_tuple(dr, "dr")
+    for d in dr:
+        if d not in DR_MODES:
+            raise ValueError(f"unknown domain randomisation {d!r}; valid: {', '.join(DR_MODES)} (or None)")
+        if d not in AVAILABLE_DR:
+            raise ValueError(f"dr={d!r} needs the renderer, which this build lacks; available: {', '.join(AVAILABLE_DR)}")
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon <= 0:
+        raise ValueError(f"horizon must be a positive integer number of control steps, got {horizon!r}")
+    ordered = tuple(s for s in SENSORS if s in sensors)
+    return TASK_CLASSES[task](sensors=ordered, dr=dr, horizon=horizon, **task_kwargs)
+
+
+__all__ = ["AVAILABLE_DR", "AVAILABLE_SENSORS", "DR_MODES", "Env", "SENSORS", "State", "TASKS", "make"]

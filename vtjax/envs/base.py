@@ -1,0 +1,274 @@
+"""The environment API: a pure `reset(key)` / `step(state, action)` pair over an explicit State.
+
+An `Env` holds only constants (the compiled MuJoCo model, its MJX copy, static indices);
+every method is a pure function of its arguments, so `jax.jit(env.step)` and
+`jax.vmap(env.reset)` work directly. Per-episode randomness (object placement, the task's
+random geometry, domain randomisation) is drawn from a key in `reset` and kept in
+`state.info["sys"]`: a small dict of model fields that `step` writes into the MJX model, so
+that each environment of a vmapped batch has its own physics.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from vtjax.envs import dr as dr_lib
+from vtjax.envs import osc, panda, scenes
+
+
+@struct.dataclass
+class State:
+    """One environment's state. Under vmap every leaf gains a leading batch axis.
+
+    data:    mjx.Data of the current physics state
+    obs:     dict of observations, one entry per selected sensor
+    reward:  float32[] reward of the last step
+    done:    bool[] the last step ended the episode (the state already holds the next reset)
+    metrics: dict of float32[] (see Env.step)
+    info:    dict of bookkeeping (step counter, reset key, per-episode model fields)
+    """
+
+    data: mjx.Data
+    obs: dict[str, jax.Array]
+    reward: jax.Array
+    done: jax.Array
+    metrics: dict[str, jax.Array]
+    info: dict[str, Any]
+
+
+# Contact penetration (m) past which a pad counts as touching: 0.1 mm, well above solver
+# noise (1e-6 m) and well below the imprint of a deliberate press (1-3 mm).
+PAD_CONTACT_DEPTH = 1e-4
+
+
+def _id(m: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
+    i = mujoco.mj_name2id(m, kind, name)
+    if i < 0:
+        raise KeyError(f"{kind.name} {name!r} not in model {m.names[:20]!r}")
+    return i
+
+
+class Env:
+    """Base class of the three tasks. Subclasses set the scene and the task's pure hooks."""
+
+    name: str = ""
+    end_effector: str = "palm"
+    pad_names: tuple[str, ...] = ("palm_pad",)
+    object_body_names: tuple[str, ...] = ()  # roots of the bodies that DR dynamics may change
+
+    def __init__(self, sensors: tuple[str, ...] = ("proprio",), dr: tuple[str, ...] = (), horizon: int = 500):
+        self.sensors = tuple(sensors)
+        self.dr = tuple(dr)
+        self.horizon = int(horizon)
+        self.mj_model = self._build_model()
+        self.mjx_model = mjx.put_model(self.mj_model)
+        m = self.mj_model
+        joints = tuple(_id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in panda.ARM_JOINTS)
+        site = _id(m, mujoco.mjtObj.mjOBJ_SITE, "eef")
+        self.arm = osc.ArmIndex(
+            dof=tuple(int(m.jnt_dofadr[j]) for j in joints),
+            qpos=tuple(int(m.jnt_qposadr[j]) for j in joints),
+            joint=joints,
+            site=site,
+            site_body=int(m.site_bodyid[site]),
+        )
+        self.pad_geoms = tuple(_id(m, mujoco.mjtObj.mjOBJ_GEOM, p) for p in self.pad_names)
+        self.robot_bodies = self._subtree(_id(m, mujoco.mjtObj.mjOBJ_BODY, "mount"))
+        self.object_bodies = tuple(
+            b for name in self.object_body_names for b in self._subtree(_id(m, mujoco.mjtObj.mjOBJ_BODY, name)))
+        self.n_substeps = scenes.N_SUBSTEPS
+        self._setup()
+
+    # ------------------------------------------------------------------ hooks
+    def _build_model(self) -> mujoco.MjModel:
+        raise NotImplementedError
+
+    def _setup(self) -> None:
+        """Looks up the task's static indices once the model exists."""
+
+    def _reset_task(self, key: jax.Array, data: mjx.Data, sys: dict[str, jax.Array]):
+        """Places the task's objects; returns (data, sys)."""
+        return data, sys
+
+    def _pre_substep(self, m: mjx.Model, data: mjx.Data) -> mjx.Data:
+        """Task logic that acts on the physics each substep (Door's latch)."""
+        return data
+
+    def _gripper_ctrl(self, action: jax.Array) -> jax.Array:
+        return jnp.zeros((0,), jnp.float32)
+
+    def reward(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """(reward float32[], success bool[]) of a physics state (after mjx.forward)."""
+        raise NotImplementedError
+
+    def _proprio(self, data: mjx.Data) -> jax.Array:
+        q = jnp.array(self.arm.qpos)
+        v = jnp.array(self.arm.dof)
+        return jnp.concatenate([data.qpos[q], data.qvel[v]]).astype(jnp.float32)
+
+    # ------------------------------------------------------------------ helpers
+    def _subtree(self, root: int) -> tuple[int, ...]:
+        m = self.mj_model
+        out = [root]
+        for b in range(root + 1, m.nbody):
+            if m.body_parentid[b] in out:
+                out.append(b)
+        return tuple(out)
+
+    action_size: int = 6  # pose delta; TactileLift adds the gripper
+
+    @property
+    def observation_spec(self) -> dict[str, jax.ShapeDtypeStruct]:
+        out = jax.eval_shape(lambda k: self.reset(k).obs, jax.random.key(0))
+        return dict(out)
+
+    def geom_contact(self, data: mjx.Data, geoms_a, geoms_b, depth: float = 0.0) -> jax.Array:
+        """bool[]: some contact between a geom of `geoms_a` and one of `geoms_b` penetrates > depth."""
+        c = data._impl.contact
+        if c.dist.shape[0] == 0:
+            return jnp.zeros((), bool)
+        a = jnp.isin(c.geom1, jnp.array(geoms_a)) & jnp.isin(c.geom2, jnp.array(geoms_b))
+        b = jnp.isin(c.geom2, jnp.array(geoms_a)) & jnp.isin(c.geom1, jnp.array(geoms_b))
+        return jnp.any((a | b) & (c.dist < -depth))
+
+    def pad_contact(self, data: mjx.Data) -> jax.Array:
+        """bool[]: a tactile pad presses into something that is not the robot."""
+        c = data._impl.contact
+        if c.dist.shape[0] == 0:
+            return jnp.zeros((), bool)
+        pads = jnp.array(self.pad_geoms)
+        robot = jnp.array(self.robot_geoms)
+        g1_pad, g2_pad = jnp.isin(c.geom1, pads), jnp.isin(c.geom2, pads)
+        other = jnp.where(g1_pad, c.geom2, c.geom1)
+        hit = (g1_pad | g2_pad) & ~jnp.isin(other, robot) & (c.dist < -PAD_CONTACT_DEPTH)
+        return jnp.any(hit)
+
+    @property
+    def robot_geoms(self) -> tuple[int, ...]:
+        m = self.mj_model
+        return tuple(g for g in range(m.ngeom) if m.geom_bodyid[g] in self.robot_bodies)
+
+    # ------------------------------------------------------------------ API
+    def model_with(self, sys: dict[str, jax.Array]) -> mjx.Model:
+        """The MJX model with this episode's randomised fields written in."""
+        return self.mjx_model.replace(**sys) if sys else self.mjx_model
+
+    def _reset_physics(self, key: jax.Array):
+        k_q, k_task, k_dr = jax.random.split(key, 3)
+        sys = dr_lib.dr_dynamics(k_dr, self) if "dynamics" in self.dr else {}
+        data = mjx.make_data(self.mjx_model)
+        q0 = jnp.asarray(panda.INIT_QPOS, jnp.float32) + 0.02 * jax.random.normal(k_q, (7,))
+        data = data.replace(qpos=data.qpos.at[jnp.array(self.arm.qpos)].set(q0))
+        data, sys = self._reset_task(k_task, data, sys)
+        m = self.model_with(sys)
+        data = mjx.forward(m, data)
+        return data, sys, q0
+
+    def reset(self, key: jax.Array) -> State:
+        """A fresh episode from `key` (a jax PRNG key). Pure; vmap over keys for a batch."""
+        key, sub = jax.random.split(key)
+        data, sys, q_home = self._reset_physics(sub)
+        obs, contact = self._observe(data, sys)
+        zero = jnp.zeros((), jnp.float32)
+        info = {"step": jnp.zeros((), jnp.int32), "key": key, "sys": sys, "q_home": q_home,
+                "contact": contact, "final_obs": obs, "final_contact": contact}
+        metrics = {"success": zero, "return": zero, "success_any": zero, "contacts": zero,
+                   "episode_return": zero, "episode_success": zero, "episode_contacts": zero,
+                   "episodes": zero}
+        return State(data=data, obs=obs, reward=zero, done=jnp.zeros((), bool), metrics=metrics, info=info)
+
+    def physics_step(self, sys: dict[str, jax.Array], data: mjx.Data, action: jax.Array,
+                     q_home: jax.Array) -> tuple[mjx.Data, jax.Array]:
+        """One 20 Hz control step: the OSC goal from `action`, then the substeps.
+
+        Returns the new data and ctrl[n_substeps, nu], the controls applied at each substep
+        (what C MuJoCo needs to replay the same trajectory).
+        """
+        m = self.model_with(sys)
+        goal = osc.set_goal(data, self.arm, action[:6])
+        grip = self._gripper_ctrl(action)
+
+        def substep(d, _):
+            d = self._pre_substep(m, d)
+            tau = osc.torques(m, d, self.arm, goal, q_home)
+            ctrl = jnp.concatenate([tau, grip]).astype(d.ctrl.dtype)
+            d = mjx.step(m, d.replace(ctrl=ctrl))
+            return d, ctrl
+
+        data, ctrls = jax.lax.scan(substep, data, None, length=self.n_substeps)
+        return data, ctrls
+
+    def advance(self, state: State, action: jax.Array) -> State:
+        """One control step without the auto-reset: `done` is set, the state is the episode's last."""
+        action = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
+        info = state.info
+        data, _ = self.physics_step(info["sys"], state.data, action, info["q_home"])
+        reward, success = self.reward(data)
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        reward = jnp.where(finite, reward, 0.0).astype(jnp.float32)
+        step = info["step"] + 1
+        done = (step >= self.horizon) | ~finite
+        obs, contact = self._observe(data, info["sys"])
+        met = state.metrics
+        metrics = dict(met)
+        metrics["success"] = success.astype(jnp.float32)
+        metrics["return"] = met["return"] + reward
+        metrics["success_any"] = jnp.maximum(met["success_any"], metrics["success"])
+        metrics["contacts"] = met["contacts"] + contact.astype(jnp.float32)
+        new_info = dict(info, step=step, contact=contact, final_obs=obs, final_contact=contact)
+        return State(data=data, obs=obs, reward=reward, done=done, metrics=metrics, info=new_info)
+
+    def auto_reset(self, state: State) -> State:
+        """Where `state.done`: a fresh episode, with the finished one's totals in `episode_*`
+        metrics and its last observation in `info["final_obs"]`. Elsewhere: unchanged."""
+        done = state.done
+        info = state.info
+        key, sub = jax.random.split(info["key"])
+        r_data, r_sys, r_q_home = self._reset_physics(sub)
+        r_obs, r_contact = self._observe(r_data, r_sys)
+        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), a, b)
+        met = state.metrics
+        zero = jnp.zeros((), jnp.float32)
+        metrics = dict(met)
+        for name in ("return", "success", "contacts"):
+            ongoing = "success_any" if name == "success" else name
+            metrics[f"episode_{name}"] = jnp.where(done, met[ongoing], met[f"episode_{name}"])
+            metrics[ongoing] = jnp.where(done, zero, met[ongoing])
+        metrics["episodes"] = met["episodes"] + done.astype(jnp.float32)
+        new_info = {"step": jnp.where(done, 0, info["step"]), "key": pick(key, info["key"]),
+                    "sys": pick(r_sys, info["sys"]), "q_home": pick(r_q_home, info["q_home"]),
+                    "contact": pick(r_contact, info["contact"]), "final_obs": state.obs,
+                    "final_contact": info["contact"]}
+        return state.replace(data=pick(r_data, state.data), obs=pick(r_obs, state.obs), metrics=metrics,
+                             info=new_info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Advances one control step (action float32[action_size] in [-1, 1]); auto-resets.
+
+        metrics: success (this step), return / success_any / contacts (the ongoing episode),
+        episode_return / episode_success / episode_contacts (the last finished episode),
+        episodes (how many finished). After a reset, info["final_obs"] / info["final_contact"]
+        hold the finished episode's last observation and contact flag (elsewhere they equal
+        obs and info["contact"]).
+        """
+        return self.auto_reset(self.advance(state, action))
+
+    def batch_step(self, states: State, actions: jax.Array) -> State:
+        """`jax.vmap(env.step)` over a batch, but the reset branch (and its rendering) only runs
+        on steps where some environment is done: equal results, less work per step."""
+        stepped = jax.vmap(self.advance)(states, actions)
+        return jax.lax.cond(jnp.any(stepped.done), jax.vmap(self.auto_reset), lambda s: s, stepped)
+
+    def _observe(self, data: mjx.Data, sys: dict[str, jax.Array]) -> tuple[dict[str, jax.Array], jax.Array]:
+        """(observations of the selected sensors, tactile contact flag bool[])."""
+        obs = {}
+        if "proprio" in self.sensors:
+            obs["proprio"] = self._proprio(data)
+        return obs, self.pad_contact(data)
