@@ -217,6 +217,15 @@ def test_jit_vmap_over_states_and_params_equals_one_at_a_time(prim_model, prim_s
     assert not np.array_equal(batched.geom_id[0], batched.geom_id[1])
 
 
+def test_ray_chunking_does_not_change_the_image(prim_data, prim_scene, our_views):
+    scene, lights, params = prim_scene
+    whole = jax.device_get(jax.jit(C.render, static_argnames=("camera", "height", "width", "ray_chunk"))(
+        scene, lights, params, poses(prim_data), camera=0, height=H, width=W, ray_chunk=None))
+    np.testing.assert_array_equal(whole.geom_id, our_views[0].geom_id)
+    np.testing.assert_allclose(whole.depth_m, our_views[0].depth_m, rtol=1e-6)
+    assert np.abs(whole.rgb.astype(int) - our_views[0].rgb.astype(int)).max() <= 1
+
+
 def test_material_colour_used_when_geom_rgba_is_default(prim_model):
     model = copy.deepcopy(prim_model)
     params = C.default_visual_params(model)

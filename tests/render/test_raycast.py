@@ -269,3 +269,14 @@ def test_bounding_sphere_culling_matches_dense():
     # Too few candidates for the geoms under the rays changes the answer: culling is real.
     starved = R.cast(scene, data.geom_xpos, data.geom_xmat, origins, dirs, cull=(center, radius), max_per_type=1)
     assert np.any(np.asarray(starved.geom_id) != np.asarray(dense.geom_id))
+
+
+def test_ray_chunks_equal_one_piece(prim_model, prim_data):
+    scene = S.scene_from_model(prim_model)
+    origins, dirs = _rays_at(prim_model, prim_data, list(S.visible_geoms(prim_model)), 150, np.random.default_rng(4))
+    whole = R.cast(scene, prim_data.geom_xpos, prim_data.geom_xmat, origins, dirs)
+    chunked = jax.jit(R.cast, static_argnames="ray_chunk")(
+        scene, prim_data.geom_xpos, prim_data.geom_xmat, origins, dirs, ray_chunk=37)  # 37 does not divide n
+    np.testing.assert_array_equal(np.asarray(chunked.geom_id), np.asarray(whole.geom_id))
+    np.testing.assert_allclose(np.asarray(chunked.dist_m), np.asarray(whole.dist_m), atol=2e-6)
+    np.testing.assert_allclose(np.asarray(chunked.normal), np.asarray(whole.normal), atol=5e-5)  # jit vs eager float32

@@ -24,7 +24,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from vtjax.render.raycast import cast
+from vtjax.render.raycast import DEFAULT_RAY_CHUNK, cast, map_chunks
 from vtjax.render.scene import Scene, effective_rgba
 
 LIGHT_SPOT = int(mujoco.mjtLightType.mjLIGHT_SPOT)
@@ -210,7 +210,8 @@ def shade(lights: Lights, params: VisualParams, hit_point, normal, geom_id, view
 
 
 def render_camera(scene: Scene, lights: Lights, params: VisualParams, geom_xpos, geom_xmat, xpos, xmat,
-                  cam_xpos, cam_xmat, camera: int, height: int, width: int, geom_mask=None) -> CameraImage:
+                  cam_xpos, cam_xmat, camera: int, height: int, width: int, geom_mask=None,
+                  ray_chunk: int | None = DEFAULT_RAY_CHUNK) -> CameraImage:
     """Renders camera ``camera`` from explicit pose arrays (see :func:`render`).
 
     Args:
@@ -219,34 +220,43 @@ def render_camera(scene: Scene, lights: Lights, params: VisualParams, geom_xpos,
         cam_xpos, cam_xmat: ``[ncam, 3]``, ``[ncam, 3, 3]`` camera poses (world).
         camera, height, width: static ints.
         geom_mask: optional ``[ngeom]`` bool visibility mask.
+        ray_chunk: rays cast per step (static; None = all at once, best on a GPU).
     """
     cam_mat = jnp.reshape(jnp.asarray(cam_xmat, jnp.float32), (-1, 3, 3))[camera] @ params.cam_rot[camera]
     cam_pos = jnp.asarray(cam_xpos, jnp.float32)[camera] + jnp.reshape(
         jnp.asarray(cam_xmat, jnp.float32), (-1, 3, 3))[camera] @ params.cam_pos_offset[camera]
     d_cam, z_per_t = camera_rays(params.cam_fovy[camera], height, width)
-    dirs = d_cam @ cam_mat.T
-    origins = jnp.broadcast_to(cam_pos, dirs.shape)
-    hit = cast(scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=geom_mask)
-    found = hit.geom_id >= 0
-    point = origins + jnp.where(found, hit.dist_m, 0.0)[:, None] * dirs
     light_xpos, light_xdir = light_world(lights, params, xpos, xmat)
-    color = shade(lights, params, point, hit.normal, hit.geom_id, dirs, light_xpos, light_xdir, -cam_mat[:, 2])
-    color = jnp.where(found[:, None], color, params.background_rgb[None])
-    rgb = jnp.round(jnp.clip(color, 0.0, 1.0) * 255.0).astype(jnp.uint8)
+
+    def trace(dirs):
+        origins = jnp.broadcast_to(cam_pos, dirs.shape)
+        hit = cast(scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=geom_mask)
+        found = hit.geom_id >= 0
+        point = origins + jnp.where(found, hit.dist_m, 0.0)[:, None] * dirs
+        color = shade(lights, params, point, hit.normal, hit.geom_id, dirs, light_xpos, light_xdir, -cam_mat[:, 2])
+        color = jnp.where(found[:, None], color, params.background_rgb[None])
+        return jnp.round(jnp.clip(color, 0.0, 1.0) * 255.0).astype(jnp.uint8), hit.dist_m, hit.geom_id
+
+    # Shading runs inside the chunks too, so no full-image temporaries are built.
+    rgb, dist_m, geom_id = map_chunks(trace, ray_chunk or d_cam.shape[0], d_cam @ cam_mat.T)
     return CameraImage(
         rgb=rgb.reshape(height, width, 3),
-        depth_m=(hit.dist_m * z_per_t).reshape(height, width),
-        geom_id=hit.geom_id.reshape(height, width),
+        depth_m=(dist_m * z_per_t).reshape(height, width),
+        geom_id=geom_id.reshape(height, width),
     )
 
 
 def render(scene: Scene, lights: Lights, params: VisualParams, data, camera: int, height: int, width: int,
-           geom_mask=None) -> CameraImage:
-    """Renders camera ``camera`` (static id) of ``data`` (an ``mjx.Data`` or ``mujoco.MjData``).
+           geom_mask=None, ray_chunk: int | None = DEFAULT_RAY_CHUNK) -> CameraImage:
+    """Renders camera ``camera`` (static id) of ``data``.
+
+    ``data`` is anything with ``geom_xpos, geom_xmat, xpos, xmat, cam_xpos, cam_xmat``: an
+    ``mjx.Data`` (a pytree, so jit and vmap work), or a ``mujoco.MjData`` outside jit.
 
     Returns a :class:`CameraImage`: ``rgb[h, w, 3]`` uint8, ``depth_m[h, w]`` z-depth (m),
     ``geom_id[h, w]``. Batch with ``jax.vmap(render, in_axes=(None, None, 0, 0, None, None, None))``
     (or ``params`` unbatched with ``None``).
     """
     return render_camera(scene, lights, params, data.geom_xpos, data.geom_xmat, data.xpos, data.xmat,
-                         data.cam_xpos, data.cam_xmat, camera, height, width, geom_mask=geom_mask)
+                         data.cam_xpos, data.cam_xmat, camera, height, width, geom_mask=geom_mask,
+                         ray_chunk=ray_chunk)

@@ -27,6 +27,8 @@ from flax import struct
 from vtjax.render.scene import BOX, CAPSULE, CYLINDER, ELLIPSOID, MESH, PLANE, SPHERE, Scene
 
 _EPS = 1e-9  # smaller |direction component| counts as parallel
+# Rays per lax.map step in the renderers (84 * 84 = 6 chunks); see cast(ray_chunk=...).
+DEFAULT_RAY_CHUNK = 1176
 _INF = jnp.inf
 
 
@@ -209,6 +211,22 @@ def distance(t_near, t_far):
     return jnp.where(hit, jnp.maximum(t_near, 0.0), _INF)
 
 
+def map_chunks(fn, chunk: int, *rays):
+    """``fn(*rays)`` computed ``chunk`` rows at a time with ``lax.map``; rows padded as needed.
+
+    ``rays`` are ``[n, ...]`` arrays; ``fn`` returns a pytree of ``[chunk, ...]`` arrays.
+    """
+    n = rays[0].shape[0]
+    if chunk >= n:
+        return fn(*rays)
+    k = -(-n // chunk)
+    pad = k * chunk - n
+    # Pad with copies of the last row: results are dropped, and stay finite.
+    stacked = [jnp.concatenate([r, jnp.repeat(r[-1:], pad, axis=0)]).reshape((k, chunk) + r.shape[1:]) for r in rays]
+    out = jax.lax.map(lambda xs: fn(*xs), stacked)
+    return jax.tree.map(lambda x: x.reshape((k * chunk,) + x.shape[2:])[:n], out)
+
+
 def _group_candidates(scene: Scene, ids, geom_xpos, cull, max_per_type):
     """Indices (into ``ids``) of at most ``max_per_type`` geoms nearest the cull sphere."""
     if cull is None or max_per_type is None or len(ids) <= max_per_type:
@@ -219,7 +237,8 @@ def _group_candidates(scene: Scene, ids, geom_xpos, cull, max_per_type):
     return jax.lax.top_k(-gap, max_per_type)[1]
 
 
-def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull=None, max_per_type=None) -> Hit:
+def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull=None, max_per_type=None,
+         ray_chunk=None) -> Hit:
     """Nearest hit of each ray against the scene's geoms.
 
     Args:
@@ -234,10 +253,17 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
             whose bounding spheres are nearest it are tested (planes always). Exact as long as
             no more than that many geoms of one type overlap the sphere.
         max_per_type: see ``cull``; static int.
+        ray_chunk: static int; cast this many rays at a time (``lax.map`` over chunks) so the
+            ``[rays, geoms]`` temporaries stay in cache. On 2 CPU cores with ~40 geoms an
+            84 x 84 batch of 16 casts 1.8x faster with chunks of 1176 rays than in one piece;
+            None casts all rays at once (what a GPU wants).
 
     Returns:
         :class:`Hit` with ``[n]`` distances (m), geom ids and ``[n, 3]`` world normals.
     """
+    if ray_chunk is not None:
+        return map_chunks(lambda o, d: cast(scene, geom_xpos, geom_xmat, o, d, geom_mask, cull, max_per_type),
+                          ray_chunk, origins, dirs)
     geom_xpos = jnp.asarray(geom_xpos, jnp.float32)
     geom_xmat = jnp.reshape(jnp.asarray(geom_xmat, jnp.float32), (-1, 3, 3))
     origins = jnp.asarray(origins, jnp.float32)

@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from vtjax.render.raycast import cast
+from vtjax.render.raycast import DEFAULT_RAY_CHUNK, cast
 from vtjax.render.scene import SUPPORTED_TYPES, Scene, collision_geoms, scene_from_model
 
 DEFAULT_RESOLUTION = 84
@@ -57,6 +57,7 @@ class TactileSensor:
         resolution: image side in pixels.
         max_per_type: at most this many geoms per type tested per imprint (bounding-sphere
             culling around the pad); None = all.
+        ray_chunk: rays cast per step (see ``raycast.cast``); None = all at once.
         scene: the geoms the pad can feel.
     """
 
@@ -65,12 +66,14 @@ class TactileSensor:
     membrane_m: float = struct.field(pytree_node=False)
     resolution: int = struct.field(pytree_node=False)
     max_per_type: int | None = struct.field(pytree_node=False)
+    ray_chunk: int | None = struct.field(pytree_node=False)
     scene: Scene
 
 
 def tactile_sensor(model: mujoco.MjModel, pad_geom: int | str, exclude_geoms: Iterable[int] = (),
                    membrane_m: float | None = None, resolution: int = DEFAULT_RESOLUTION,
-                   collide_only: bool = True, max_per_type: int | None = None) -> TactileSensor:
+                   collide_only: bool = True, max_per_type: int | None = None,
+                   ray_chunk: int | None = DEFAULT_RAY_CHUNK) -> TactileSensor:
     """Builds a :class:`TactileSensor` for box geom ``pad_geom``.
 
     Args:
@@ -83,7 +86,11 @@ def tactile_sensor(model: mujoco.MjModel, pad_geom: int | str, exclude_geoms: It
         collide_only: feel only geoms MuJoCo lets collide with the pad (contype/conaffinity,
             not on the pad's body): visual-only geoms are not felt. False: every geom of a
             supported type not on the pad's body.
-        max_per_type: enable bounding-sphere culling (see :class:`TactileSensor`).
+        max_per_type: enable bounding-sphere culling (see :class:`TactileSensor`): with ~40
+            felt geoms, ``max_per_type=2`` made an 84 x 84 imprint 2.9x faster on 2 CPU cores;
+            exact only while no more than that many geoms of one type reach into the pad's volume
+            (count the table, the object and every protrusion of one type).
+        ray_chunk: rays cast per step (see ``raycast.cast``).
     """
     if isinstance(pad_geom, str):
         name = pad_geom
@@ -107,6 +114,7 @@ def tactile_sensor(model: mujoco.MjModel, pad_geom: int | str, exclude_geoms: It
         membrane_m=float(2.0 * half[2] if membrane_m is None else membrane_m),
         resolution=int(resolution),
         max_per_type=max_per_type,
+        ray_chunk=ray_chunk,
         scene=scene_from_model(model, felt),
     )
 
@@ -136,7 +144,7 @@ def depth(sensor: TactileSensor, geom_xpos, geom_xmat):
     center = pad_pos + pad_mat[:, 2] * (h / 2.0 - az)
     radius = float(np.sqrt(ax * ax + ay * ay + (h / 2.0) ** 2))
     hit = cast(sensor.scene, geom_xpos, geom_xmat, origins, dirs,
-               cull=(center, radius), max_per_type=sensor.max_per_type)
+               cull=(center, radius), max_per_type=sensor.max_per_type, ray_chunk=sensor.ray_chunk)
     return hit.dist_m.reshape(sensor.resolution, sensor.resolution)
 
 
