@@ -219,14 +219,14 @@ def test_origin_inside_is_distance_zero_and_miss_is_inf(prim_model, prim_data, j
     np.testing.assert_array_equal(np.asarray(hit.geom_id), [sphere, box, -1])
 
 
-def test_plane_is_one_sided_and_bounded(prim_model, prim_data, jit_cast):
+def test_plane_is_a_bounded_half_space(prim_model, prim_data, jit_cast):
     floor = prim_model.geom("floor").id
     scene = S.scene_from_model(prim_model, [floor])
     origins = np.array([[0, 0, 1], [0, 0, -1], [0.55, 0, 1], [0.65, 0, 1]], np.float32)
     dirs = np.array([[0, 0, -1], [0, 0, 1], [0, 0, -1], [0, 0, -1]], np.float32)
     hit = jit_cast(scene, prim_data.geom_xpos, prim_data.geom_xmat, origins, dirs)
-    # size 0.6 x 0.5: x = 0.55 is on the floor, 0.65 is past its edge; from below it is invisible.
-    np.testing.assert_allclose(np.asarray(hit.dist_m), [1.0, np.inf, 1.0, np.inf])
+    # size 0.6 x 0.5: x = 0.55 is on the floor, 0.65 is past its edge; below it is inside.
+    np.testing.assert_allclose(np.asarray(hit.dist_m), [1.0, 0.0, 1.0, np.inf])
 
 
 def test_geom_mask_hides_a_geom(prim_model, prim_data, jit_cast):

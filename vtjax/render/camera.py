@@ -19,6 +19,8 @@ Every appearance and camera quantity that domain randomisation changes sits in
 
 from __future__ import annotations
 
+import warnings
+
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -133,7 +135,16 @@ def default_visual_params(model: mujoco.MjModel, background_rgb=DEFAULT_BACKGROU
 
 
 def lights_from_model(model: mujoco.MjModel) -> Lights:
-    """Static light data. Lights are treated as fixed to their body (light mode 'fixed')."""
+    """Static light data. Lights are treated as fixed to their body (light mode 'fixed').
+
+    MJX does not compute ``light_xpos`` / ``light_xdir``, so :func:`light_world` places lights
+    from their body pose; tracking modes (track, trackcom, target*) on a moving body would
+    need MuJoCo's camera-light kinematics and are rendered as if fixed (warned here).
+    """
+    moving = (np.asarray(model.light_mode) != int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED)) & (
+        np.asarray(model.light_bodyid) != 0)
+    if moving.any():
+        warnings.warn(f"lights {np.flatnonzero(moving).tolist()} use a tracking mode; rendered as fixed to their body")
     return Lights(
         light_type=tuple(int(t) for t in np.asarray(model.light_type)),
         bodyid=jnp.asarray(model.light_bodyid, jnp.int32),

@@ -7,9 +7,12 @@ inside the solid, empty (``t_near > t_far``) on a miss. A ray's distance to a so
 already inside (a tactile ray starting inside an object sees it at depth 0).
 
 Solids, in the geom frame (MuJoCo sizes):
-- plane: the half-space z <= 0, limited to |x| <= size[0], |y| <= size[1] where those are
-  > 0 (MuJoCo renders a plane of that extent); size 0 means infinite. A plane is seen from
-  its front side (z > 0) only, as in ``mj_ray``.
+- plane: the half-space z <= 0 (as MuJoCo's collisions treat it), limited to
+  |x| <= size[0], |y| <= size[1] where those are > 0 (MuJoCo renders a plane of that
+  extent); size 0 means infinite. A ray from above hits the front face, as in ``mj_ray``; a
+  ray starting below the surface is inside (distance 0): a tactile pad pushed through a
+  floor reads full depth, and a camera below a floor sees only the floor (MuJoCo's renderer
+  would show the scene through the plane's back face).
 - sphere (r), capsule (r, half-length), ellipsoid (3 radii), cylinder (r, half-length),
   box (3 half-sizes): the usual solids.
 - mesh: the convex polytope ``normal . x <= offset`` of the mesh's faces (see Scene).
@@ -77,9 +80,6 @@ def _interval_plane(o, d, size):
     down = d[..., 2] < 0
     t_near = jnp.where(down, t0, -_INF)
     t_far = jnp.where(down, _INF, jnp.where(jnp.abs(d[..., 2]) < _EPS, jnp.where(o[..., 2] <= 0, _INF, -_INF), t0))
-    # Only the front face counts: a ray that starts below the surface sees nothing.
-    front = o[..., 2] >= 0
-    t_near = jnp.where(front, t_near, _INF)
     # Finite extent: the entry point must lie on the rendered rectangle.
     p = o + jnp.maximum(t_near, 0.0)[..., None] * d
     inside_x = (size[..., 0] <= 0) | (jnp.abs(p[..., 0]) <= size[..., 0])
