@@ -1,0 +1,222 @@
+"""vtjax.checkpoint: orbax round trips of TrainState-like pytrees, keep-last-K, bad folders, configs."""
+
+import dataclasses
+import pathlib
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import struct
+
+from vtjax import checkpoint as ckpt
+from vtjax.agents.config import VARIANTS, AgentConfig
+from vtjax.train import TrainConfig
+
+
+@struct.dataclass
+class Agent:
+    params: dict
+    config: str = struct.field(pytree_node=False, default="cfg")
+
+
+@struct.dataclass
+class State:
+    agent: Agent
+    buffer: dict
+    key: jax.Array
+    step: jax.Array
+
+
+def make_state(seed: int = 0, step: int = 7) -> State:
+    k = jax.random.key(seed)
+    return State(
+        agent=Agent(params={"w": jax.random.normal(k, (3, 4)), "b": jnp.zeros(4)}),
+        buffer={"img": jnp.full((2, 5, 5, 1), seed, jnp.uint8), "first": jnp.array([True, False]),
+                "keys": jax.random.split(jax.random.key(seed + 1), 3), "rbg": jax.random.key(seed, impl="rbg")},
+        key=jax.random.fold_in(k, 1),
+        step=jnp.int32(step),
+    )
+
+
+def assert_same(a, b):
+    def same(x, y):
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            assert x.dtype == y.dtype
+            x, y = jax.random.key_data(x), jax.random.key_data(y)
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        assert x.dtype == y.dtype
+
+    jax.tree.map(same, a, b)
+
+
+def test_round_trip_restores_arrays_keys_and_static_fields(tmp_path):
+    state = make_state()
+    with ckpt.Checkpoints(tmp_path / "ck") as c:
+        c.save(7, state, meta={"wall_s": 1.5})
+        template = jax.eval_shape(lambda: dataclasses.replace(make_state(), agent=Agent(
+            params=make_state().agent.params, config="from-template")))
+        restored, meta = c.restore(template)
+    assert_same(restored.replace(agent=restored.agent.replace(config="cfg")), state)
+    assert restored.agent.config == "from-template"
+    assert meta["step"] == 7 and meta["wall_s"] == 1.5
+    # Restored typed keys draw the same numbers as the saved ones.
+    np.testing.assert_array_equal(jax.random.uniform(restored.key, (3,)), jax.random.uniform(state.key, (3,)))
+    assert restored.buffer["rbg"].dtype == state.buffer["rbg"].dtype
+    np.testing.assert_array_equal(jax.random.bits(restored.buffer["rbg"]), jax.random.bits(state.buffer["rbg"]))
+
+
+def test_restore_agent_reads_only_the_agent(tmp_path):
+    state = make_state(seed=3)
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(1, state)
+        agent, meta = c.restore_agent(jax.eval_shape(lambda: make_state().agent))
+    assert_same(agent, state.agent)
+    assert meta["step"] == 1
+
+
+def test_plain_pytree_without_agent_round_trips(tmp_path):
+    tree = {"k": jax.random.key(4), "x": jnp.arange(5)}
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(2, tree)
+        restored, _ = c.restore(jax.eval_shape(lambda: tree))
+    assert_same(restored, tree)
+
+
+def test_keeps_the_newest_k_and_restores_the_newest(tmp_path):
+    with ckpt.Checkpoints(tmp_path, keep=2) as c:
+        for step in (10, 20, 30, 40):
+            c.save(step, make_state(seed=step, step=step))
+        assert c.steps() == [30, 40]
+        restored, meta = c.restore(jax.eval_shape(make_state))
+        older, _ = c.restore(jax.eval_shape(make_state), step=30)
+    assert meta["step"] == 40 and int(restored.step) == 40
+    assert int(older.step) == 30
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["30", "40"]
+
+
+def test_reopened_folder_lists_its_steps_and_keeps_pruning(tmp_path):
+    with ckpt.Checkpoints(tmp_path, keep=2) as c:
+        c.save(1, make_state(step=1))
+        c.save(2, make_state(step=2))
+    with ckpt.Checkpoints(tmp_path, keep=2) as c:
+        assert c.latest_step() == 2
+        c.save(3, make_state(step=3))
+        assert c.steps() == [2, 3]
+
+
+def test_saving_an_existing_step_again_is_a_no_op(tmp_path):
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(5, make_state(seed=1))
+        c.save(5, make_state(seed=2))
+        restored, _ = c.restore(jax.eval_shape(make_state))
+    assert_same(restored.buffer["img"], make_state(seed=1).buffer["img"])
+
+
+def test_half_written_steps_are_never_restored(tmp_path):
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(1, make_state(step=1))
+        # An orbax temporary folder (a save cut short) and a step folder without commit metadata.
+        shutil.copytree(tmp_path / "1", tmp_path / "2.orbax-checkpoint-tmp-1234")
+        (tmp_path / "3").mkdir()
+        (tmp_path / "3" / "state").mkdir()
+        assert c.steps() == [1]
+        restored, meta = c.restore(jax.eval_shape(make_state))
+    assert meta["step"] == 1 and int(restored.step) == 1
+
+
+def _corrupt(step_dir: pathlib.Path) -> None:
+    for f in (step_dir / "state").rglob("*"):
+        if f.is_file() and f.name == "manifest.ocdbt":
+            f.write_bytes(b"not a manifest")
+
+
+def test_corrupted_checkpoint_raises_checkpoint_error_naming_the_folder(tmp_path):
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(1, make_state(step=1))
+        c.save(2, make_state(step=2))
+        _corrupt(tmp_path / "2")
+        with pytest.raises(ckpt.CheckpointError, match="step 2") as err:
+            c.restore(jax.eval_shape(make_state))
+    assert str(tmp_path) in str(err.value)
+    assert "fall back to step 1" in str(err.value)
+
+
+def test_corrupted_metadata_raises_checkpoint_error(tmp_path):
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(1, make_state())
+        for f in (tmp_path / "1" / "meta").iterdir():
+            if f.is_file() and f.name == "metadata":
+                f.write_text("{not json")
+        with pytest.raises(ckpt.CheckpointError, match=str(tmp_path)):
+            c.read_meta()
+
+
+def test_missing_or_empty_folder_raises_checkpoint_error(tmp_path):
+    with pytest.raises(ckpt.CheckpointError, match="no checkpoint folder"):
+        ckpt.Checkpoints(tmp_path / "absent", create=False)
+    assert not (tmp_path / "absent").exists()
+    with ckpt.Checkpoints(tmp_path / "empty") as c:
+        with pytest.raises(ckpt.CheckpointError, match="no complete checkpoint"):
+            c.restore(jax.eval_shape(make_state))
+        c.save(1, make_state())
+        with pytest.raises(ckpt.CheckpointError, match="no checkpoint of step 9"):
+            c.restore(jax.eval_shape(make_state), step=9)
+
+
+def test_template_of_another_shape_raises_checkpoint_error(tmp_path):
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(1, make_state())
+        wrong = jax.eval_shape(lambda: make_state().replace(buffer={**make_state().buffer,
+                                                                     "img": jnp.zeros((2, 6, 6, 1), jnp.uint8)}))
+        with pytest.raises(ckpt.CheckpointError, match="unreadable"):
+            c.restore(wrong)
+
+
+def test_train_config_round_trips_through_json_dicts():
+    cfg = TrainConfig(task="door", sensors=("camera", "proprio"), num_envs=2, seed=3,
+                      agent=dataclasses.replace(VARIANTS["drtd3"], batch_size=8))
+    d = ckpt.config_to_dict(cfg)
+    assert d["agent"]["stddev_schedule"] == list(cfg.agent.stddev_schedule)
+    assert ckpt.config_from_dict(d) == cfg
+
+
+def test_config_from_dict_rejects_unknown_fields_and_bad_types():
+    with pytest.raises(ValueError, match="unknown train config fields"):
+        ckpt.config_from_dict({"tsak": "door"})
+    with pytest.raises(ValueError, match="unknown agent config fields"):
+        ckpt.config_from_dict({"agent": {"btach_size": 3}})
+    with pytest.raises(ValueError, match="agent.batch_size"):
+        ckpt.config_from_dict({"agent": {"batch_size": "many"}})
+
+
+@pytest.mark.parametrize("value, tp, expected", [
+    ("3", int, 3), ("5e5", int, 500_000), ("500_000", int, 500_000), (4.0, int, 4),
+    ("0.5", float, 0.5), (2, float, 2.0), ("true", bool, True), ("off", bool, False),
+    ("none", str | None, None), ("visual", str | None, "visual"), (None, str | None, None),
+    ("1,0.1,1000", tuple[float, float, int], (1.0, 0.1, 1000)), ([1, 0.5, 10], tuple[float, float, int], (1.0, 0.5, 10)),
+    ("camera,proprio", tuple[str, ...], ("camera", "proprio")),
+])
+def test_coerce_parses_each_field_type(value, tp, expected):
+    out = ckpt.coerce(value, tp, "f")
+    assert out == expected and type(out) is type(expected)
+
+
+@pytest.mark.parametrize("value, tp", [("x", int), ("1.5", int), (True, int), ("maybe", bool), (1, bool),
+                                       (3, str), ("1,2", tuple[float, float, int]), ("nan?", float)])
+def test_coerce_rejects_values_of_the_wrong_type(value, tp):
+    with pytest.raises(ValueError, match="^f: expected"):
+        ckpt.coerce(value, tp, "f")
+
+
+def test_field_types_cover_every_agent_field():
+    assert set(ckpt.field_types(AgentConfig)) == {f.name for f in dataclasses.fields(AgentConfig)}
+
+
+def test_read_run_config_errors_name_the_folder(tmp_path):
+    with pytest.raises(ckpt.CheckpointError, match="not a run folder"):
+        ckpt.read_run_config(tmp_path)
+    (tmp_path / "config.json").write_text("{oops")
+    with pytest.raises(ckpt.CheckpointError, match="cannot read"):
+        ckpt.read_run_config(tmp_path)
