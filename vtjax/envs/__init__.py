@@ -10,9 +10,10 @@ from vtjax.envs.tasks import TASK_CLASSES
 TASKS: tuple[str, ...] = ("tactile_reach", "door", "tactile_lift")
 SENSORS: tuple[str, ...] = ("camera", "tactile", "proprio")
 DR_MODES: tuple[str, ...] = ("dynamics", "visual")
+CAMERAS: tuple[str, ...] = ("agentview", "frontview")
 # Sensors and DR modes this build can produce (the renderer adds camera, tactile, visual).
-AVAILABLE_SENSORS: tuple[str, ...] = ("proprio",)
-AVAILABLE_DR: tuple[str, ...] = ("dynamics",)
+AVAILABLE_SENSORS: tuple[str, ...] = SENSORS
+AVAILABLE_DR: tuple[str, ...] = DR_MODES
 
 
 def _as_tuple(value: str | Iterable[str] | None, what: str) -> tuple[str, ...]:
@@ -31,12 +32,14 @@ def _as_tuple(value: str | Iterable[str] | None, what: str) -> tuple[str, ...]:
 
 
 def make(task: str, sensors: str | Iterable[str] = ("proprio",), dr: str | Iterable[str] | None = None,
-         horizon: int = 500, **task_kwargs) -> Env:
+         horizon: int = 500, image_size: int = 84, camera: str = "agentview", **task_kwargs) -> Env:
     """Builds the environment of `task` (one of TASKS).
 
     sensors: any of SENSORS ("camera", "tactile", "proprio"), as a tuple or "camera,proprio".
     dr:      None, "dynamics", "visual", or a tuple of them: per-episode domain randomisation.
     horizon: control steps per episode (20 Hz); 500 by default.
+    image_size: side (pixels) of the camera and tactile images; 84 by default.
+    camera: the MJCF camera of the "camera" observation ("agentview" or "frontview").
     task_kwargs: task options (TactileReach: target="square" | "triangle" | "sphere").
     """
     if not isinstance(task, str) or task not in TASKS:
@@ -60,8 +63,13 @@ def make(task: str, sensors: str | Iterable[str] = ("proprio",), dr: str | Itera
             raise ValueError(f"dr={d!r} needs the renderer, which this build lacks; available: {', '.join(AVAILABLE_DR)}")
     if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon <= 0:
         raise ValueError(f"horizon must be a positive integer number of control steps, got {horizon!r}")
+    if isinstance(image_size, bool) or not isinstance(image_size, int) or not 8 <= image_size <= 1024:
+        raise ValueError(f"image_size must be an integer number of pixels in [8, 1024], got {image_size!r}")
+    if camera not in CAMERAS:
+        raise ValueError(f"unknown camera {camera!r}; valid cameras: {', '.join(CAMERAS)}")
     ordered = tuple(s for s in SENSORS if s in sensors)
-    return TASK_CLASSES[task](sensors=ordered, dr=dr, horizon=horizon, **task_kwargs)
+    return TASK_CLASSES[task](sensors=ordered, dr=dr, horizon=horizon, image_size=image_size, camera=camera,
+                              **task_kwargs)
 
 
 __all__ = ["AVAILABLE_DR", "AVAILABLE_SENSORS", "DR_MODES", "Env", "SENSORS", "State", "TASKS", "make"]

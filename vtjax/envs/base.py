@@ -63,10 +63,12 @@ class Env:
     pad_names: tuple[str, ...] = ("palm_pad",)
     object_body_names: tuple[str, ...] = ()  # roots of the bodies that DR dynamics may change
 
-    def __init__(self, sensors: tuple[str, ...] = ("proprio",), dr: tuple[str, ...] = (), horizon: int = 500):
+    def __init__(self, sensors: tuple[str, ...] = ("proprio",), dr: tuple[str, ...] = (), horizon: int = 500,
+                 image_size: int = 84, camera: str = "agentview"):
         self.sensors = tuple(sensors)
         self.dr = tuple(dr)
         self.horizon = int(horizon)
+        self.image_size = int(image_size)
         self.mj_model = self._build_model()
         self.mjx_model = mjx.put_model(self.mj_model)
         m = self.mj_model
@@ -85,6 +87,20 @@ class Env:
             b for name in self.object_body_names for b in self._subtree(_id(m, mujoco.mjtObj.mjOBJ_BODY, name)))
         self.n_substeps = scenes.N_SUBSTEPS
         self._setup()
+        self._setup_rendering(camera)
+
+    def _setup_rendering(self, camera: str) -> None:
+        """Static renderer data: the visible scene, lights, default looks, one sensor per pad."""
+        from vtjax import render  # the physics-only API needs no renderer
+
+        m = self.mj_model
+        self.camera_id = _id(m, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+        self.render_scene = render.scene_from_model(m)
+        self.lights = render.lights_from_model(m)
+        self.visual_defaults = render.default_visual_params(m)
+        self.tactile_sensors = tuple(
+            render.tactile_sensor(m, g, exclude_geoms=self.robot_geoms, resolution=self.image_size)
+            for g in self.pad_geoms)
 
     # ------------------------------------------------------------------ hooks
     def _build_model(self) -> mujoco.MjModel:
@@ -161,23 +177,36 @@ class Env:
         return self.mjx_model.replace(**sys) if sys else self.mjx_model
 
     def _reset_physics(self, key: jax.Array):
-        k_q, k_task, k_dr = jax.random.split(key, 3)
+        """(data, sys, q_home, visual) of a fresh episode: placement, DR, physics forward."""
+        k_q, k_task, k_dr, k_vis = jax.random.split(key, 4)
         sys = dr_lib.dr_dynamics(k_dr, self) if "dynamics" in self.dr else {}
+        visual = self.visual_params(k_vis)
         data = mjx.make_data(self.mjx_model)
         q0 = jnp.asarray(panda.INIT_QPOS, jnp.float32) + 0.02 * jax.random.normal(k_q, (7,))
         data = data.replace(qpos=data.qpos.at[jnp.array(self.arm.qpos)].set(q0))
         data, sys = self._reset_task(k_task, data, sys)
         m = self.model_with(sys)
         data = mjx.forward(m, data)
-        return data, sys, q0
+        return data, sys, q0, visual
+
+    def visual_params(self, key: jax.Array):
+        """This episode's looks: DR Visual draws them from `key`; without it, the model's own.
+        Only envs that render a camera carry them ({} otherwise)."""
+        if "camera" not in self.sensors and "visual" not in self.dr:
+            return {}
+        if "visual" not in self.dr:
+            return self.visual_defaults
+        from vtjax import render
+
+        return render.randomize_visual(key, self.visual_defaults)
 
     def reset(self, key: jax.Array) -> State:
         """A fresh episode from `key` (a jax PRNG key). Pure; vmap over keys for a batch."""
         key, sub = jax.random.split(key)
-        data, sys, q_home = self._reset_physics(sub)
-        obs, contact = self._observe(data, sys)
+        data, sys, q_home, visual = self._reset_physics(sub)
+        obs, contact = self._observe(data, sys, visual)
         zero = jnp.zeros((), jnp.float32)
-        info = {"step": jnp.zeros((), jnp.int32), "key": key, "sys": sys, "q_home": q_home,
+        info = {"step": jnp.zeros((), jnp.int32), "key": key, "sys": sys, "q_home": q_home, "visual": visual,
                 "contact": contact, "final_obs": obs, "final_contact": contact}
         metrics = {"success": zero, "return": zero, "success_any": zero, "contacts": zero,
                    "episode_return": zero, "episode_success": zero, "episode_contacts": zero,
@@ -215,7 +244,7 @@ class Env:
         reward = jnp.where(finite, reward, 0.0).astype(jnp.float32)
         step = info["step"] + 1
         done = (step >= self.horizon) | ~finite
-        obs, contact = self._observe(data, info["sys"])
+        obs, contact = self._observe(data, info["sys"], info["visual"])
         met = state.metrics
         metrics = dict(met)
         metrics["success"] = success.astype(jnp.float32)
@@ -231,8 +260,8 @@ class Env:
         done = state.done
         info = state.info
         key, sub = jax.random.split(info["key"])
-        r_data, r_sys, r_q_home = self._reset_physics(sub)
-        r_obs, r_contact = self._observe(r_data, r_sys)
+        r_data, r_sys, r_q_home, r_visual = self._reset_physics(sub)
+        r_obs, r_contact = self._observe(r_data, r_sys, r_visual)
         pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), a, b)
         met = state.metrics
         zero = jnp.zeros((), jnp.float32)
@@ -244,6 +273,7 @@ class Env:
         metrics["episodes"] = met["episodes"] + done.astype(jnp.float32)
         new_info = {"step": jnp.where(done, 0, info["step"]), "key": pick(key, info["key"]),
                     "sys": pick(r_sys, info["sys"]), "q_home": pick(r_q_home, info["q_home"]),
+                    "visual": pick(r_visual, info["visual"]),
                     "contact": pick(r_contact, info["contact"]), "final_obs": state.obs,
                     "final_contact": info["contact"]}
         return state.replace(data=pick(r_data, state.data), obs=pick(r_obs, state.obs), metrics=metrics,
@@ -266,9 +296,54 @@ class Env:
         stepped = jax.vmap(self.advance)(states, actions)
         return jax.lax.cond(jnp.any(stepped.done), jax.vmap(self.auto_reset), lambda s: s, stepped)
 
-    def _observe(self, data: mjx.Data, sys: dict[str, jax.Array]) -> tuple[dict[str, jax.Array], jax.Array]:
-        """(observations of the selected sensors, tactile contact flag bool[])."""
+    def _with_sizes(self, scene, sys: dict[str, jax.Array]):
+        """The render scene with this episode's geom sizes (TactileLift's cube)."""
+        if "geom_size" not in sys:
+            return scene
+        return scene.replace(geom_size=sys["geom_size"], geom_rbound=sys.get("geom_rbound", scene.geom_rbound))
+
+    def imprints(self, data: mjx.Data, sys: dict[str, jax.Array] | None = None) -> jax.Array:
+        """imprint_m[n_pads, res, res] in [0, h] (m) of every tactile pad."""
+        from vtjax import render
+
+        sys = sys or {}
+        return jnp.stack([
+            render.imprint(s.replace(scene=self._with_sizes(s.scene, sys)), data.geom_xpos, data.geom_xmat)
+            for s in self.tactile_sensors])
+
+    def render(self, state: State, camera: str | int = "agentview", height: int | None = None,
+               width: int | None = None) -> dict[str, jax.Array]:
+        """{"rgb": uint8[h, w, 3], "depth": float32[h, w] z-depth (m)} of any named camera.
+
+        Uses the episode's DR Visual looks when the env has them. Defaults to image_size.
+        """
+        from vtjax import render
+
+        cam = camera if isinstance(camera, int) else _id(self.mj_model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+        visual = state.info.get("visual") or self.visual_defaults
+        img = render.render(self._with_sizes(self.render_scene, state.info["sys"]), self.lights, visual, state.data,
+                            cam, height or self.image_size, width or self.image_size)
+        return {"rgb": img.rgb, "depth": img.depth_m}
+
+    def _observe(self, data: mjx.Data, sys: dict[str, jax.Array], visual) -> tuple[dict[str, jax.Array], jax.Array]:
+        """(observations of the selected sensors, tactile contact flag bool[]).
+
+        With the tactile sensor the flag is the renderer's contact signal (some imprint pixel
+        deeper than render.DEFAULT_CONTACT_THRESHOLD_M); without it, the physics' own: a pad
+        contact deeper than PAD_CONTACT_DEPTH.
+        """
+        from vtjax import render
+
         obs = {}
+        contact = self.pad_contact(data)
+        if "camera" in self.sensors:
+            img = render.render(self._with_sizes(self.render_scene, sys), self.lights, visual, data, self.camera_id,
+                                self.image_size, self.image_size)
+            obs["camera"] = img.rgb
+        if "tactile" in self.sensors:
+            imp = self.imprints(data, sys)
+            obs["tactile"] = jnp.moveaxis(render.to_uint8(imp, panda.MEMBRANE_H), 0, -1)
+            contact = jnp.any(render.contact_signal(imp))
         if "proprio" in self.sensors:
             obs["proprio"] = self._proprio(data)
-        return obs, self.pad_contact(data)
+        return obs, contact

@@ -48,8 +48,8 @@ def _scene(name: str, end_effector: str, table_half: tuple[float, float], object
             friction="1 0.005 0.0001"/>
       <geom name="table_leg" type="box" size="0.03 0.03 {TABLE_TOP / 2 - 0.025}" pos="0 0 {-TABLE_TOP / 2 - 0.025}" rgba="0.4 0.35 0.3 1" contype="0" conaffinity="0"/>
     </body>
-    <camera name="agentview" pos="0.5 0 1.35" quat="0.653 0.271 0.271 0.653" fovy="45"/>
-    <camera name="frontview" pos="1.6 0 1.45" quat="0.56 0.43 0.43 0.56" fovy="45"/>
+    <camera name="agentview" pos="-0.25 -0.75 1.45" xyaxes="0.9561 -0.2932 0.0000 0.1641 0.5352 0.8286" fovy="45"/>
+    <camera name="frontview" pos="0.9 -0.6 1.5" xyaxes="0.4961 0.8682 0 -0.3594 0.2054 0.9103" fovy="45"/>
     {panda.robot_xml(end_effector)}
     {objects}
   </worldbody>
