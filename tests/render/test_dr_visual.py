@@ -90,7 +90,7 @@ def test_colour_groups_share_one_draw(setup, prim_model):
     groups = list(range(prim_model.ngeom))
     groups[box] = sphere
     config = D.VisualDRConfig(color_interpolation=1.0, color_groups=tuple(groups))
-    p = D.randomize_visual(jax.random.key(3), d, config)
+    p = jax.jit(D.randomize_visual, static_argnames="config")(jax.random.key(3), d, config=config)
     np.testing.assert_array_equal(np.asarray(p.geom_rgb[sphere]), np.asarray(p.geom_rgb[box]))
     assert not np.array_equal(np.asarray(p.geom_rgb[sphere]), np.asarray(p.geom_rgb[0]))
 
@@ -131,7 +131,7 @@ def test_physics_untouched(prim_model):
 
 
 def test_random_rotation_is_a_rotation_of_bounded_angle():
-    rot = np.asarray(D.random_rotation(jax.random.key(4), 1000, 0.5))
+    rot = np.asarray(jax.jit(D.random_rotation, static_argnums=(1, 2))(jax.random.key(4), 1000, 0.5))
     np.testing.assert_allclose(np.linalg.det(rot), 1.0, atol=1e-5)
     angle = np.arccos(np.clip((np.trace(rot, axis1=-2, axis2=-1) - 1) / 2, -1, 1))
     assert angle.max() <= 0.5 + 1e-4 and abs(angle.mean() - 0.25) < 0.02

@@ -22,7 +22,7 @@ def mjx_pair(prim_model):
     model.geom_contype[:] = 0
     model.geom_conaffinity[:] = 0
     mx = mjx.put_model(model)
-    return mx, mjx.forward(mx, mjx.make_data(mx))
+    return mx, jax.jit(mjx.forward)(mx, mjx.make_data(mx))
 
 
 @pytest.fixture(scope="session")
@@ -260,23 +260,36 @@ def test_bounding_sphere_culling_matches_dense():
                                np.full(500, 0.05)]).astype(np.float32)
     dirs = np.tile(np.float32([0, 0, -1]), (500, 1))
     center, radius = jnp.array([0.35, 0.0, 0.0]), 0.1
-    dense = R.cast(scene, data.geom_xpos, data.geom_xmat, origins, dirs)
-    culled = jax.jit(R.cast, static_argnames="max_per_type")(
-        scene, data.geom_xpos, data.geom_xmat, origins, dirs, cull=(center, radius), max_per_type=3)
+    cast = jax.jit(R.cast, static_argnames="max_per_type")
+    dense = cast(scene, data.geom_xpos, data.geom_xmat, origins, dirs)
+    culled = cast(scene, data.geom_xpos, data.geom_xmat, origins, dirs, cull=(center, radius), max_per_type=3)
     np.testing.assert_array_equal(np.asarray(culled.geom_id), np.asarray(dense.geom_id))
     np.testing.assert_allclose(np.asarray(culled.dist_m), np.asarray(dense.dist_m), atol=1e-7)
     assert len(set(np.asarray(dense.geom_id).tolist())) >= 3
     # Too few candidates for the geoms under the rays changes the answer: culling is real.
-    starved = R.cast(scene, data.geom_xpos, data.geom_xmat, origins, dirs, cull=(center, radius), max_per_type=1)
+    starved = cast(scene, data.geom_xpos, data.geom_xmat, origins, dirs, cull=(center, radius), max_per_type=1)
     assert np.any(np.asarray(starved.geom_id) != np.asarray(dense.geom_id))
 
 
-def test_ray_chunks_equal_one_piece(prim_model, prim_data):
+def test_ray_chunks_equal_one_piece(prim_model, prim_data, jit_cast):
     scene = S.scene_from_model(prim_model)
     origins, dirs = _rays_at(prim_model, prim_data, list(S.visible_geoms(prim_model)), 150, np.random.default_rng(4))
-    whole = R.cast(scene, prim_data.geom_xpos, prim_data.geom_xmat, origins, dirs)
+    whole = jit_cast(scene, prim_data.geom_xpos, prim_data.geom_xmat, origins, dirs)
     chunked = jax.jit(R.cast, static_argnames="ray_chunk")(
         scene, prim_data.geom_xpos, prim_data.geom_xmat, origins, dirs, ray_chunk=37)  # 37 does not divide n
     np.testing.assert_array_equal(np.asarray(chunked.geom_id), np.asarray(whole.geom_id))
     np.testing.assert_allclose(np.asarray(chunked.dist_m), np.asarray(whole.dist_m), atol=2e-6)
     np.testing.assert_allclose(np.asarray(chunked.normal), np.asarray(whole.normal), atol=5e-5)  # jit vs eager float32
+
+
+def test_shared_origin_equals_per_ray_origins(prim_model, prim_data, jit_cast):
+    scene = S.scene_from_model(prim_model)
+    origin = np.array([0.05, -0.6, 0.4], np.float32)
+    targets = np.random.default_rng(6).uniform([-0.4, -0.3, 0.0], [0.4, 0.3, 0.15], (300, 3))
+    dirs = (targets - origin) / np.linalg.norm(targets - origin, axis=1, keepdims=True)
+    per_ray = jit_cast(scene, prim_data.geom_xpos, prim_data.geom_xmat, np.tile(origin, (300, 1)), dirs)
+    shared = jit_cast(scene, prim_data.geom_xpos, prim_data.geom_xmat, origin, dirs)
+    assert (np.asarray(per_ray.geom_id) >= 0).mean() > 0.5
+    np.testing.assert_array_equal(np.asarray(shared.geom_id), np.asarray(per_ray.geom_id))
+    np.testing.assert_allclose(np.asarray(shared.dist_m), np.asarray(per_ray.dist_m), atol=2e-6)
+    np.testing.assert_allclose(np.asarray(shared.normal), np.asarray(per_ray.normal), atol=5e-5)

@@ -11,7 +11,9 @@ reflections, fog, textures or skybox: per light
 ``att * spot * (ambient * rgb + diffuse * rgb * max(n.l, 0) + specular_l * specular_g *
 max(n.h, 0)^(128 shininess))`` summed with ``emission * rgb``, then clipped to [0, 1].
 MuJoCo's headlight (a directional light along the camera axis, ``model.vis.headlight``)
-is included. Misses get ``background_rgb``.
+is included. Misses get ``background_rgb``. Against ``mujoco.Renderer`` with shadows,
+reflections, fog and skybox off, pixels showing the same geom differ by 3-4 levels of 255
+on average (tests/render/test_camera.py).
 
 Every appearance and camera quantity that domain randomisation changes sits in
 :class:`VisualParams`, an explicit pytree argument (batched per environment under vmap).
@@ -109,7 +111,11 @@ def default_visual_params(model: mujoco.MjModel, background_rgb=DEFAULT_BACKGROU
     matid = np.asarray(model.geom_matid)
     has_mat = matid >= 0
     mat = np.where(has_mat, matid, 0)
-    pick = lambda mat_values, default: np.where(has_mat, np.asarray(mat_values)[mat] if model.nmat else default, default)  # noqa: E731
+
+    def pick(mat_values, default):
+        """Per-geom material value, ``default`` for geoms without a material."""
+        return np.where(has_mat, np.asarray(mat_values)[mat] if model.nmat else default, default)
+
     hl = model.vis.headlight
     hl_on = float(hl.active != 0)
     ncam = model.ncam
@@ -189,8 +195,14 @@ def _phong(normal, to_light, to_eye, rgb, specular, shininess, amb, dif, spe):
     return amb * rgb + dif * rgb * jnp.maximum(n_dot_l, 0.0) + spe * spec
 
 
-def shade(lights: Lights, params: VisualParams, hit_point, normal, geom_id, view_dir, light_xpos, light_xdir, cam_forward):
-    """Linear RGB ``[n, 3]`` (unclipped) of hits; ``view_dir[n, 3]`` is the ray direction."""
+def shade(lights: Lights, params: VisualParams, hit_point, normal, geom_id, view_dir, light_xpos, light_xdir,
+          cam_forward):
+    """Linear RGB ``[n, 3]`` (unclipped) of hits.
+
+    ``hit_point, normal, view_dir [n, 3]`` world frame (``view_dir`` = ray direction),
+    ``geom_id [n]``, ``light_xpos, light_xdir [nlight, 3]`` from :func:`light_world`,
+    ``cam_forward [3]`` the camera's viewing direction (the headlight's direction).
+    """
     gid = jnp.maximum(geom_id, 0)
     rgb = params.geom_rgb[gid]
     specular, shininess = params.geom_specular[gid], params.geom_shininess[gid]
@@ -240,10 +252,9 @@ def render_camera(scene: Scene, lights: Lights, params: VisualParams, geom_xpos,
     light_xpos, light_xdir = light_world(lights, params, xpos, xmat)
 
     def trace(dirs):
-        origins = jnp.broadcast_to(cam_pos, dirs.shape)
-        hit = cast(scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=geom_mask)
+        hit = cast(scene, geom_xpos, geom_xmat, cam_pos, dirs, geom_mask=geom_mask)
         found = hit.geom_id >= 0
-        point = origins + jnp.where(found, hit.dist_m, 0.0)[:, None] * dirs
+        point = cam_pos + jnp.where(found, hit.dist_m, 0.0)[:, None] * dirs
         color = shade(lights, params, point, hit.normal, hit.geom_id, dirs, light_xpos, light_xdir, -cam_mat[:, 2])
         color = jnp.where(found[:, None], color, params.background_rgb[None])
         return jnp.round(jnp.clip(color, 0.0, 1.0) * 255.0).astype(jnp.uint8), hit.dist_m, hit.geom_id

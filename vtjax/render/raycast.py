@@ -67,12 +67,18 @@ def _slab(o, d, lo, hi):
     return t_near, t_far
 
 
-def _quadric(a, b, c):
-    """Interval where a t^2 + 2 b t + c <= 0 for a > 0 (empty if no real roots)."""
-    disc = b * b - a * c
+def _ball(o, d, r):
+    """Interval inside |x| <= r along a unit ray.
+
+    Uses the ray's closest approach ``q = o - (o.d) d`` (disc = r^2 - |q|^2) rather than
+    ``(o.d)^2 - |o|^2 + r^2``, which cancels catastrophically for distant small spheres.
+    """
+    b = jnp.sum(o * d, -1)
+    q = o - b[..., None] * d
+    disc = r * r - jnp.sum(q * q, -1)
     sq = jnp.sqrt(jnp.maximum(disc, 0.0))
     hit = disc >= 0
-    return jnp.where(hit, (-b - sq) / a, _INF), jnp.where(hit, (-b + sq) / a, -_INF)
+    return jnp.where(hit, -b - sq, _INF), jnp.where(hit, -b + sq, -_INF)
 
 
 def _interval_plane(o, d, size):
@@ -89,24 +95,32 @@ def _interval_plane(o, d, size):
 
 
 def _interval_sphere(o, d, size):
-    r = size[..., 0]
-    return _quadric(jnp.ones_like(r), jnp.sum(o * d, -1), jnp.sum(o * o, -1) - r * r)
+    return _ball(o, d, size[..., 0])
 
 
 def _interval_ellipsoid(o, d, size):
-    os, ds = o / size, d / size
-    return _quadric(jnp.sum(ds * ds, -1), jnp.sum(os * ds, -1), jnp.sum(os * os, -1) - 1.0)
+    # Scale to the unit ball; distances there are |d / size| times those along the ray.
+    ds = d / size
+    scale = jnp.linalg.norm(ds, axis=-1)
+    t_near, t_far = _ball(o / size, ds / scale[..., None], 1.0)
+    return t_near / scale, t_far / scale
 
 
 def _interval_infinite_cylinder(o, d, r):
     """Interval inside x^2 + y^2 <= r^2 (all t when the ray is parallel to z and inside)."""
     a = d[..., 0] ** 2 + d[..., 1] ** 2
-    b = o[..., 0] * d[..., 0] + o[..., 1] * d[..., 1]
-    c = o[..., 0] ** 2 + o[..., 1] ** 2 - r * r
     parallel = a < _EPS
-    t_near, t_far = _quadric(jnp.where(parallel, 1.0, a), b, c)
-    t_near = jnp.where(parallel, jnp.where(c <= 0, -_INF, _INF), t_near)
-    t_far = jnp.where(parallel, jnp.where(c <= 0, _INF, -_INF), t_far)
+    a_safe = jnp.where(parallel, 1.0, a)
+    b = (o[..., 0] * d[..., 0] + o[..., 1] * d[..., 1]) / a_safe
+    # Closest approach in the xy-plane, as in _ball.
+    qx, qy = o[..., 0] - b * d[..., 0], o[..., 1] - b * d[..., 1]
+    disc = r * r - qx * qx - qy * qy
+    half = jnp.sqrt(jnp.maximum(disc, 0.0) / a_safe)
+    hit = disc >= 0
+    t_near, t_far = jnp.where(hit, -b - half, _INF), jnp.where(hit, -b + half, -_INF)
+    inside = o[..., 0] ** 2 + o[..., 1] ** 2 <= r * r
+    t_near = jnp.where(parallel, jnp.where(inside, -_INF, _INF), t_near)
+    t_far = jnp.where(parallel, jnp.where(inside, _INF, -_INF), t_far)
     return t_near, t_far
 
 
@@ -122,8 +136,7 @@ def _interval_capsule(o, d, size):
     c_near, c_far = _interval_cylinder(o, d, size)
     pieces = [(c_near, c_far)]
     for sign in (-1.0, 1.0):
-        oc = o.at[..., 2].add(-sign * h)
-        pieces.append(_quadric(jnp.ones_like(r), jnp.sum(oc * d, -1), jnp.sum(oc * oc, -1) - r * r))
+        pieces.append(_ball(o.at[..., 2].add(-sign * h), d, r))
     # A capsule is convex, so the union of its pieces' intervals along a line is an interval.
     t_near = jnp.min(jnp.stack([jnp.where(n <= f, n, _INF) for n, f in pieces]), axis=0)
     t_far = jnp.max(jnp.stack([jnp.where(n <= f, f, -_INF) for n, f in pieces]), axis=0)
@@ -245,7 +258,8 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
         scene: static geometry (which geoms, grouped by type).
         geom_xpos: ``[ngeom, 3]`` geom positions, world frame (m).
         geom_xmat: ``[ngeom, 3, 3]`` (or ``[ngeom, 9]``) geom orientations, world frame.
-        origins: ``[n, 3]`` ray origins, world frame (m).
+        origins: ``[n, 3]`` ray origins, world frame (m), or ``[3]``: one origin shared by all
+            rays (a camera), transformed into each geom frame once instead of per ray.
         dirs: ``[n, 3]`` unit ray directions, world frame.
         geom_mask: optional ``[ngeom]`` bool, False hides a geom (a dynamic visibility mask).
         cull: optional ``(center[3], radius)`` sphere (m) that contains every ray segment of
@@ -262,13 +276,17 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
         :class:`Hit` with ``[n]`` distances (m), geom ids and ``[n, 3]`` world normals.
     """
     if ray_chunk is not None:
+        if jnp.ndim(origins) == 1:
+            return map_chunks(lambda d: cast(scene, geom_xpos, geom_xmat, origins, d, geom_mask, cull, max_per_type),
+                              ray_chunk, dirs)
         return map_chunks(lambda o, d: cast(scene, geom_xpos, geom_xmat, o, d, geom_mask, cull, max_per_type),
                           ray_chunk, origins, dirs)
     geom_xpos = jnp.asarray(geom_xpos, jnp.float32)
     geom_xmat = jnp.reshape(jnp.asarray(geom_xmat, jnp.float32), (-1, 3, 3))
     origins = jnp.asarray(origins, jnp.float32)
     dirs = jnp.asarray(dirs, jnp.float32)
-    n = origins.shape[0]
+    n = dirs.shape[0]
+    shared = origins.ndim == 1
 
     best = []  # per group: (dist[n], geom_id[n], normal_world[n, 3])
     for geom_type, ids in scene.groups:
@@ -279,7 +297,10 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
             ids_arr, mesh_rows = ids_arr[pick], mesh_rows[pick]
         pos, mat, size = geom_xpos[ids_arr], geom_xmat[ids_arr], scene.geom_size[ids_arr]
         # Rays into each geom's frame: x_local = R^T (x - p).
-        o_l = jnp.einsum("gji,ngj->ngi", mat, origins[:, None, :] - pos[None])
+        if shared:  # [1, G, 3], broadcast against the rays
+            o_l = jnp.einsum("gji,gj->gi", mat, origins[None, :] - pos)[None]
+        else:
+            o_l = jnp.einsum("gji,ngj->ngi", mat, origins[:, None, :] - pos[None])
         d_l = jnp.einsum("gji,nj->ngi", mat, dirs)
         if geom_type == MESH:
             normals, offsets = scene.mesh_normals[mesh_rows], scene.mesh_offsets[mesh_rows]
@@ -291,7 +312,8 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
         k = jnp.argmin(t, axis=1)
         rows = jnp.arange(n)
         t_k = t[rows, k]
-        p_l = o_l[rows, k] + jnp.where(jnp.isfinite(t_k), t_k, 0.0)[:, None] * d_l[rows, k]
+        o_k = o_l[0, k] if shared else o_l[rows, k]
+        p_l = o_k + jnp.where(jnp.isfinite(t_k), t_k, 0.0)[:, None] * d_l[rows, k]
         if geom_type == MESH:
             n_l = _normal_polytope(p_l, normals[k], offsets[k])
         else:
