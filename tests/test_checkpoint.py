@@ -14,6 +14,9 @@ from vtjax import checkpoint as ckpt
 from vtjax.agents.config import VARIANTS, AgentConfig
 from vtjax.train import TrainConfig
 
+# A failed restore leaves orbax coroutines that are collected later, in whichever test runs then.
+pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+
 
 @struct.dataclass
 class Agent:
@@ -195,7 +198,8 @@ def test_config_from_dict_rejects_unknown_fields_and_bad_types():
     ("3", int, 3), ("5e5", int, 500_000), ("500_000", int, 500_000), (4.0, int, 4),
     ("0.5", float, 0.5), (2, float, 2.0), ("true", bool, True), ("off", bool, False),
     ("none", str | None, None), ("visual", str | None, "visual"), (None, str | None, None),
-    ("1,0.1,1000", tuple[float, float, int], (1.0, 0.1, 1000)), ([1, 0.5, 10], tuple[float, float, int], (1.0, 0.5, 10)),
+    ("1,0.1,1000", tuple[float, float, int], (1.0, 0.1, 1000)),
+    ([1, 0.5, 10], tuple[float, float, int], (1.0, 0.5, 10)),
     ("camera,proprio", tuple[str, ...], ("camera", "proprio")),
 ])
 def test_coerce_parses_each_field_type(value, tp, expected):
@@ -220,3 +224,15 @@ def test_read_run_config_errors_name_the_folder(tmp_path):
     (tmp_path / "config.json").write_text("{oops")
     with pytest.raises(ckpt.CheckpointError, match="cannot read"):
         ckpt.read_run_config(tmp_path)
+
+
+def test_empty_leaves_round_trip(tmp_path):
+    # orbax cannot write zero-size arrays; mjx.Data has some (act of a model without activations).
+    tree = {"act": jnp.zeros((2, 0), jnp.float32), "flags": jnp.zeros((0,), bool),
+            "keys": jax.random.split(jax.random.key(0), 0), "x": jnp.ones(3)}
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(1, tree)
+        restored, _ = c.restore(jax.eval_shape(lambda: tree))
+    assert restored["act"].shape == (2, 0) and restored["flags"].dtype == jnp.bool_
+    assert restored["keys"].shape == (0,) and restored["keys"].dtype == tree["keys"].dtype
+    np.testing.assert_array_equal(restored["x"], tree["x"])

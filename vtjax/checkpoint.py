@@ -30,6 +30,8 @@ import typing
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 
 from vtjax.agents.config import VARIANTS, AgentConfig
@@ -48,14 +50,23 @@ def _is_key(x) -> bool:
     return dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key)
 
 
+def _placeholder(dtype) -> jax.ShapeDtypeStruct:
+    """What an empty leaf is stored as: orbax cannot write zero-size arrays (mjx.Data.act of an
+    actuator without activation is one), so it goes to disk as one element and comes back empty."""
+    return jax.ShapeDtypeStruct((1,), dtype)
+
+
 def _keys_to_data(tree):
-    """(tree with key leaves replaced by key_data, {leaf path: PRNG impl name})."""
+    """(tree with key leaves replaced by key_data and empty leaves by one element,
+    {leaf path: PRNG impl name})."""
     impls = {}
 
     def convert(path, x):
         if _is_key(x):
             impls[jax.tree_util.keystr(path)] = str(jax.random.key_impl(x))
-            return jax.random.key_data(x)
+            x = jax.random.key_data(x)
+        if x.size == 0:
+            return np.zeros(_placeholder(x.dtype).shape, x.dtype)
         return x
 
     return jax.tree_util.tree_map_with_path(convert, tree), impls
@@ -65,7 +76,9 @@ def _abstract(tree):
     """ShapeDtypeStructs of `tree` (arrays or abstract values), key leaves as their key_data."""
     def leaf(x):
         if _is_key(x):
-            return jax.eval_shape(jax.random.key_data, jax.ShapeDtypeStruct(x.shape, x.dtype))
+            x = jax.eval_shape(jax.random.key_data, jax.ShapeDtypeStruct(x.shape, x.dtype))
+        if math.prod(x.shape) == 0:
+            return _placeholder(x.dtype)
         return jax.ShapeDtypeStruct(x.shape, x.dtype)
 
     return jax.tree.map(leaf, tree)
@@ -198,7 +211,14 @@ class Checkpoints:
 
 
 def _wrap_keys(restored, template, impls: dict):
+    """Restored leaves as the template's: key_data wrapped as keys, placeholders emptied again."""
     def wrap(path, r, t):
+        if math.prod(t.shape) == 0:
+            if _is_key(t):
+                data = jax.eval_shape(jax.random.key_data, jax.ShapeDtypeStruct(t.shape, t.dtype))
+                return jax.random.wrap_key_data(jnp.zeros(data.shape, data.dtype), impl=impls.get(
+                    jax.tree_util.keystr(path), "threefry2x32"))
+            return jnp.zeros(t.shape, t.dtype)
         if not _is_key(t):
             return r
         name = jax.tree_util.keystr(path)
@@ -349,6 +369,8 @@ def config_from_dict(d: dict):
 def read_run_config(run_dir: str | pathlib.Path) -> dict:
     """The parsed config.json of a run folder; CheckpointError if it is missing or unreadable."""
     path = pathlib.Path(run_dir) / CONFIG_FILE
+    if not path.parent.is_dir():
+        raise CheckpointError(f"no run folder {path.parent}")
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
