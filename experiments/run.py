@@ -569,7 +569,8 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
             row = {"step": step, "time": time.time(), "wall_s": None, "chunk_s": chunk_s,
                    "env_steps_per_s": (step - prev) / chunk_s,
                    "updates_per_s": float(summary.get("updates", 0.0)) / chunk_s,
-                   "compile_s": compile_wall if prev == start_step else None, **_summary_row(summary)}
+                   "compile_s": compile_wall if prev == start_step else None, **_summary_row(summary),
+                   **dict.fromkeys(Metrics.EVAL)}  # the same keys in every row, None where no eval ran
             if _crossed(prev, step, cfg.eval_every) or step >= cfg.steps:
                 last_result, eval_s = evaluate(step)
                 last_eval = {**_eval_summary(last_result), "eval_s": eval_s}

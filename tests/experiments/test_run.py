@@ -6,6 +6,7 @@ The end-to-end tests share one run (module fixture): compilation dominates their
 
 import contextlib
 import csv
+import dataclasses
 import hashlib
 import importlib.util
 import io
@@ -355,3 +356,113 @@ def test_resume_continues_from_the_checkpoint_without_duplicate_rows(tiny_run, c
     assert json.loads((folder / "eval.json").read_text())["step"] == 60
     with ckpt.Checkpoints(folder / "checkpoints", create=False) as c:
         assert c.steps() == [40, 60]
+
+
+# ---------------------------------------------------------------------- host loop, with a stand-in trainer
+
+@dataclasses.dataclass(frozen=True)
+class _Trainer:
+    config: object
+    init: object
+    train_chunk: object
+    evaluate: object
+    iterations_per_chunk: int
+
+
+def _fake_make_train(cfg):
+    """make_train's interface over a two-number 'agent', so the host loop runs in milliseconds."""
+    from flax import struct
+
+    @struct.dataclass
+    class TS:
+        agent: dict
+        key: jax.Array
+        step: jax.Array
+
+    n = cfg.chunk_steps * cfg.num_envs
+
+    def init(key):
+        return TS(agent={"w": jax.numpy.zeros(2)}, key=key, step=jax.numpy.zeros((), jax.numpy.int32))
+
+    def train_chunk(ts):
+        key, sub = jax.random.split(ts.key)
+        ts = ts.replace(agent={"w": ts.agent["w"] + jax.random.uniform(sub, (2,))}, key=key, step=ts.step + n)
+        return ts, {"updates": jax.numpy.float32(n / 2), "critic_loss": ts.agent["w"][0],
+                    "train_episodes": jax.numpy.float32(1.0), "train_episode_return": ts.agent["w"][1]}
+
+    def evaluate(agent, key):
+        ret = agent["w"][0] + jax.random.uniform(key, (cfg.eval_episodes,))
+        return {"return": ret, "success": ret > 1.0, "contacts": jax.numpy.zeros(cfg.eval_episodes)}
+
+    return _Trainer(cfg, jax.jit(init), jax.jit(train_chunk, donate_argnums=0), jax.jit(evaluate), cfg.chunk_steps)
+
+
+FAST = ["--chunk-steps", "20", "--eval-every", "40", "--eval-episodes", "3", "--image-size", "16", "--horizon", "10"]
+
+
+@pytest.fixture
+def fake(monkeypatch):
+    monkeypatch.setattr(run, "make_train", _fake_make_train)
+
+
+def test_evaluates_and_checkpoints_on_crossing_their_period_and_at_the_end(fake, capsys, tmp_path):
+    rc, err = call([*FAST, "--steps", "100", "--checkpoint-every", "60", "--keep-checkpoints", "5",
+                    "--out", str(tmp_path / "r")], capsys)
+    assert rc == 0, err
+    jsonl, _ = _rows(tmp_path / "r")
+    assert [r["step"] for r in jsonl] == [20, 40, 60, 80, 100]
+    assert [r["step"] for r in jsonl if r["eval_return_mean"] is not None] == [40, 80, 100]
+    with ckpt.Checkpoints(tmp_path / "r" / "checkpoints", create=False) as c:
+        assert c.steps() == [60, 100]
+
+
+def test_several_seeds_train_one_after_another_in_seed_folders(fake, capsys, tmp_path):
+    out = tmp_path / "r"
+    rc, err = call([*FAST, "--steps", "40", "--seeds", "0,3", "--out", str(out)], capsys)
+    assert rc == 0, err
+    assert json.loads((out / "config.json").read_text())["seeds"] == [0, 3]
+    finals = {}
+    for seed in (0, 3):
+        d = out / f"seed_{seed}"
+        record = json.loads((d / "config.json").read_text())
+        assert record["config"]["seed"] == seed and record["seeds"] == [seed]
+        finals[seed] = json.loads((d / "eval.json").read_text())
+        assert finals[seed]["seed"] == seed and (d / "metrics.csv").exists()
+    assert finals[0]["per_episode"]["return"] != finals[3]["per_episode"]["return"]  # seeds differ
+    summary = json.loads((out / "eval.json").read_text())
+    assert summary["seeds"] == [0, 3] and set(summary["per_seed"]) == {"0", "3"}
+    assert summary["return_mean"] == pytest.approx(np.mean([f["return_mean"] for f in finals.values()]))
+    with pytest.raises(ckpt.CheckpointError, match="seed_0"):
+        ckpt.load_agent(out)
+
+
+def test_resume_of_several_seeds_continues_each_and_starts_missing_ones(fake, capsys, tmp_path):
+    out = tmp_path / "r"
+    assert call([*FAST, "--steps", "40", "--seeds", "2", "--out", str(out)], capsys)[0] == 0
+    shutil.rmtree(out / "seed_1")  # as if interrupted before seed 1 began
+    rc, err = call(["--resume", str(out), "--steps", "60"], capsys)
+    assert rc == 0, err
+    assert [r["step"] for r in _rows(out / "seed_0")[0]] == [20, 40, 60]
+    assert [r["step"] for r in _rows(out / "seed_1")[0]] == [20, 40, 60]
+    assert "resumed" in err and "initialised" in err
+
+
+def test_resume_of_a_finished_run_skips_it(fake, capsys, tmp_path):
+    out = tmp_path / "r"
+    assert call([*FAST, "--steps", "40", "--out", str(out)], capsys)[0] == 0
+    before = snapshot(out)
+    rc, err = call(["--resume", str(out)], capsys)
+    assert rc == 0 and "already reached step 40" in err
+    changed = {k for k in set(before) | set(snapshot(out)) if before.get(k) != snapshot(out).get(k)}
+    assert changed <= {"config.json"}  # only the resume is recorded
+
+
+def test_resumed_run_continues_the_same_trajectory(fake, capsys, tmp_path):
+    assert call([*FAST, "--steps", "80", "--out", str(tmp_path / "a")], capsys)[0] == 0
+    assert call([*FAST, "--steps", "40", "--out", str(tmp_path / "b")], capsys)[0] == 0
+    assert call(["--resume", str(tmp_path / "b"), "--steps", "80"], capsys)[0] == 0
+    a, b = (json.loads((tmp_path / x / "eval.json").read_text()) for x in ("a", "b"))
+    assert a["per_episode"] == b["per_episode"]
+    keep = ("step", "critic_loss", "train_episode_return", "eval_return_mean")
+    assert [{k: r[k] for k in keep} for r in _rows(tmp_path / "a")[0]] == \
+           [{k: r[k] for k in keep} for r in _rows(tmp_path / "b")[0]]
