@@ -1,0 +1,220 @@
+"""Training: `make_train(config)` -> pure, jit-compiled collection + updates + evaluation.
+
+    trainer = make_train(TrainConfig(task="tactile_reach"))
+    ts = trainer.init(jax.random.key(0))
+    ts, metrics = trainer.train_chunk(ts)          # chunk_steps iterations in one lax.scan
+    result = trainer.evaluate(ts.agent, key)       # eval_episodes episodes, batched
+
+Everything that touches the device runs inside these compiled functions: N vectorised envs
+act and step, the replay (single frames) takes the step, and DrQ-v2 updates run at its
+update-to-data ratio (one update per `update_every_steps` agent steps, summed over the N
+envs). The host loop (`train`) only logs, shows progress and checkpoints between chunks.
+One agent step is one 20 Hz control step of one env; `step` counts them over all envs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+import vtjax
+from vtjax.agents import drqv2, frame_stack, replay
+from vtjax.agents.augment import camera_dropout
+from vtjax.agents.config import AgentConfig, make_config, validate
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """A training run: the env, the agent, and how collection and evaluation are laid out."""
+
+    task: str = "tactile_reach"
+    sensors: tuple[str, ...] = ("camera", "tactile", "proprio")
+    agent: AgentConfig = dataclasses.field(default_factory=lambda: make_config("mp_drqv2"))
+    num_envs: int = 1
+    horizon: int = 500
+    image_size: int = 84
+    chunk_steps: int = 500  # iterations (each: one step of every env) per compiled chunk
+    eval_every: int = 10_000  # agent steps between evaluations
+    eval_episodes: int = 5
+    seed: int = 0
+
+    @property
+    def steps(self) -> int:
+        return self.agent.num_train_steps
+
+
+def check_config(cfg: TrainConfig) -> None:
+    """Raises ValueError for an inconsistent run; names the problem and the valid values."""
+    if cfg.task not in vtjax.TASKS:
+        raise ValueError(f"unknown task {cfg.task!r}; valid tasks: {', '.join(vtjax.TASKS)}")
+    validate(cfg.agent, cfg.sensors)
+    for name in ("num_envs", "horizon", "image_size", "chunk_steps", "eval_every", "eval_episodes"):
+        value = getattr(cfg, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if cfg.agent.num_train_steps <= 0:
+        raise ValueError(f"steps must be positive, got {cfg.agent.num_train_steps}")
+    every, n = cfg.agent.update_every_steps, cfg.num_envs
+    if n % every and every % n:
+        raise ValueError(f"num_envs ({n}) must divide or be a multiple of update_every_steps ({every}) so the "
+                         "update-to-data ratio stays exact")
+    if cfg.image_size < 16:
+        raise ValueError(f"image_size must be at least 16 pixels for the DrQ-v2 encoder, got {cfg.image_size}")
+
+
+@struct.dataclass
+class TrainState:
+    agent: drqv2.AgentState
+    buffer: replay.ReplayBuffer
+    env_state: Any  # vtjax State, batched over num_envs
+    frames: dict  # frame stack of the current observation, [N, S, ...]
+    key: jax.Array
+    step: jax.Array  # int32: agent steps taken so far, over all envs
+    iteration: jax.Array  # int32: collection iterations so far
+
+
+class Trainer(NamedTuple):
+    config: TrainConfig
+    env: Any
+    init: Callable[[jax.Array], TrainState]
+    train_chunk: Callable[[TrainState], tuple[TrainState, dict]]
+    evaluate: Callable[[drqv2.AgentState, jax.Array], dict]
+    iterations_per_chunk: int
+
+
+def env_frame(obs: dict, contact: jax.Array) -> dict:
+    """A single env frame for the agent and the replay: the observations plus the contact flag."""
+    return {**obs, "contact": contact}
+
+
+def make_env(cfg: TrainConfig, dr=None):
+    kwargs = {"image_size": cfg.image_size} if any(s in cfg.sensors for s in ("camera", "tactile")) else {}
+    return vtjax.make(cfg.task, sensors=cfg.sensors, dr=dr, horizon=cfg.horizon, **kwargs)
+
+
+def make_train(cfg: TrainConfig) -> Trainer:
+    check_config(cfg)
+    agent_cfg = cfg.agent
+    env = make_env(cfg, dr=agent_cfg.train_dr)
+    eval_env = make_env(cfg, dr=None)
+    n = cfg.num_envs
+    every = agent_cfg.update_every_steps
+    updates_per_iter = max(1, n // every)
+    update_period = max(1, every // n)  # iterations between update rounds when n < every
+    frame_spec = jax.eval_shape(lambda k: env_frame(env.reset(k).obs, env.reset(k).info["contact"]),
+                                jax.random.key(0))
+
+    def init(key: jax.Array) -> TrainState:
+        k_agent, k_env, key = jax.random.split(key, 3)
+        agent = drqv2.init(k_agent, agent_cfg, frame_spec, env.action_size)
+        env_state = jax.vmap(env.reset)(jax.random.split(k_env, n))
+        frame = env_frame(env_state.obs, env_state.info["contact"])
+        buffer = replay.init(frame_spec, env.action_size, n, capacity=agent_cfg.replay_capacity,
+                             frame_stack=agent_cfg.frame_stack, nstep=agent_cfg.nstep, discount=agent_cfg.discount)
+        buffer = replay.add_first(buffer, frame)
+        return TrainState(agent=agent, buffer=buffer, env_state=env_state,
+                          frames=frame_stack.init(frame, agent_cfg.frame_stack), key=key,
+                          step=jnp.zeros((), jnp.int32), iteration=jnp.zeros((), jnp.int32))
+
+    def update_round(agent, buffer, key, step):
+        def one(carry, k):
+            agent = carry
+            k_sample, k_update = jax.random.split(k)
+            batch = replay.sample(buffer, k_sample, agent_cfg.batch_size)
+            agent, metrics = drqv2.update(agent, batch, k_update, step)
+            return agent, metrics
+        return jax.lax.scan(one, agent, jax.random.split(key, updates_per_iter))
+
+    def iteration(ts: TrainState, _):
+        key, k_act, k_rand, k_drop, k_upd = jax.random.split(ts.key, 5)
+        obs = frame_stack.stack_frames(ts.frames)
+        policy = drqv2.act(ts.agent, obs, ts.step, k_act)
+        uniform = jax.random.uniform(k_rand, policy.shape, minval=-1.0, maxval=1.0)
+        action = jnp.where(ts.step < agent_cfg.num_seed_frames, uniform, policy)
+        env_state = env.batch_step(ts.env_state, action)
+        frame = env_frame(env_state.obs, env_state.info["contact"])
+        final = env_frame(env_state.info["final_obs"], env_state.info["final_contact"])
+        if agent_cfg.camera_dropout > 0 and "camera" in frame:
+            k_new, k_final = jax.random.split(k_drop)
+            # Camera dropout acts on the frames the agent collects, so acting and the replay
+            # both see the missing camera (per frame, a fraction p of training steps).
+            frame = dict(frame, camera=camera_dropout(k_new, frame["camera"], agent_cfg.camera_dropout))
+            final = dict(final, camera=camera_dropout(k_final, final["camera"], agent_cfg.camera_dropout))
+        buffer = replay.add(ts.buffer, frame, action, env_state.reward, env_state.done, final)
+        frames = frame_stack.push(ts.frames, frame, env_state.done)
+        step = ts.step + n
+        due = (step >= agent_cfg.num_seed_frames) & ((ts.iteration + 1) % update_period == 0)
+        # A scalar predicate: the update round really is skipped during the seed frames.
+        agent, upd = jax.lax.cond(
+            due,
+            lambda: update_round(ts.agent, buffer, k_upd, step),
+            lambda: (ts.agent, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)),
+        )
+        upd = jax.tree.map(lambda x: jnp.mean(x, axis=0), upd)
+        m = env_state.metrics
+        out = {
+            "updated": due.astype(jnp.float32),
+            **{f"update/{k}": v for k, v in upd.items()},
+            "episodes_done": jnp.sum(env_state.done.astype(jnp.float32)),
+            "episode_return_sum": jnp.sum(jnp.where(env_state.done, m["episode_return"], 0.0)),
+            "episode_success_sum": jnp.sum(jnp.where(env_state.done, m["episode_success"], 0.0)),
+            "episode_contacts_sum": jnp.sum(jnp.where(env_state.done, m["episode_contacts"], 0.0)),
+            "reward_mean": jnp.mean(env_state.reward),
+            "contact_mean": jnp.mean(env_state.info["contact"].astype(jnp.float32)),
+        }
+        ts = ts.replace(agent=agent, buffer=buffer, env_state=env_state, frames=frames, key=key, step=step,
+                        iteration=ts.iteration + 1)
+        return ts, out
+
+    # Shapes of one update round's metrics, for the branch of lax.cond that skips updates.
+    def _round_shapes():
+        ts = jax.eval_shape(init, jax.random.key(0))
+        return jax.eval_shape(lambda a, b, k, s: update_round(a, b, k, s)[1], ts.agent, ts.buffer,
+                              jax.random.key(0), ts.step)
+
+    metric_shapes = _round_shapes()
+    iters = cfg.chunk_steps
+
+    def train_chunk(ts: TrainState) -> tuple[TrainState, dict]:
+        ts, out = jax.lax.scan(iteration, ts, None, length=iters)
+        updated = jnp.sum(out["updated"])
+        summary = {"updates": updated * updates_per_iter}
+        for k, v in out.items():
+            if k.startswith("update/"):
+                summary[k[len("update/"):]] = jnp.sum(v * out["updated"]) / jnp.maximum(updated, 1.0)
+        episodes = jnp.sum(out["episodes_done"])
+        summary["train_episodes"] = episodes
+        for name in ("return", "success", "contacts"):
+            summary[f"train_episode_{name}"] = jnp.sum(out[f"episode_{name}_sum"]) / jnp.maximum(episodes, 1.0)
+        summary["train_reward_mean"] = jnp.mean(out["reward_mean"])
+        summary["train_contact_rate"] = jnp.mean(out["contact_mean"])
+        return ts, summary
+
+    def evaluate(agent: drqv2.AgentState, key: jax.Array) -> dict:
+        """eval_episodes full episodes in parallel with the mean action: per-episode arrays."""
+        m = cfg.eval_episodes
+        state = jax.vmap(eval_env.reset)(jax.random.split(key, m))
+        frames = frame_stack.init(env_frame(state.obs, state.info["contact"]), agent_cfg.frame_stack)
+
+        def body(carry, _):
+            state, frames = carry
+            action = drqv2.act(agent, frame_stack.stack_frames(frames), 0, key, eval_mode=True)
+            state = jax.vmap(eval_env.advance)(state, action)
+            frames = frame_stack.push(frames, env_frame(state.obs, state.info["contact"]), state.done)
+            return (state, frames), None
+
+        (state, _), _ = jax.lax.scan(body, (state, frames), None, length=cfg.horizon)
+        met = state.metrics
+        return {"return": met["return"], "success": met["success_any"], "contacts": met["contacts"]}
+
+    return Trainer(config=cfg, env=env, init=jax.jit(init), train_chunk=jax.jit(train_chunk, donate_argnums=0),
+                   evaluate=jax.jit(evaluate), iterations_per_chunk=iters)
+
+
+def chunks_needed(cfg: TrainConfig) -> int:
+    return math.ceil(cfg.steps / (cfg.chunk_steps * cfg.num_envs))
