@@ -14,6 +14,7 @@ seed_N inside --out, trained one after another.
 from __future__ import annotations
 
 import argparse
+import collections
 import concurrent.futures
 import csv
 import dataclasses
@@ -52,8 +53,9 @@ PACKAGES = ("vtjax", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "mujo
 PRESETS: dict[str, dict] = {
     "paper": {},
     "quick": {
-        "image_size": 32, "horizon": 100, "chunk_steps": 250, "eval_every": 1000, "eval_episodes": 2,
-        "agent": {"num_train_steps": 3000, "num_seed_frames": 500, "batch_size": 32, "replay_capacity": 20_000},
+        "image_size": 24, "horizon": 50, "chunk_steps": 250, "eval_every": 500, "eval_episodes": 2,
+        "agent": {"num_train_steps": 1000, "num_seed_frames": 500, "batch_size": 32, "replay_capacity": 20_000,
+                  "hidden_dim": 256},
     },
 }
 _DEFAULT = TrainConfig()
@@ -450,6 +452,13 @@ def _compile_all(jobs: dict) -> tuple[dict, dict, float]:
     return {n: f for n, f, _ in results}, {n: t for n, _, t in results}, time.perf_counter() - t0
 
 
+def _eta(remaining: int, per_chunk: int, chunk_s: float, eval_every: int, eval_s: float) -> float:
+    """Seconds to train `remaining` agent steps: chunks at the recent chunk time, plus evaluations."""
+    if remaining <= 0:
+        return 0.0
+    return math.ceil(remaining / per_chunk) * chunk_s + (remaining // eval_every + 1) * eval_s
+
+
 def _format_s(seconds: float) -> str:
     seconds = int(round(seconds))
     h, rem = divmod(seconds, 3600)
@@ -558,13 +567,17 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
     bar = tqdm(total=cfg.steps, initial=min(step, cfg.steps), unit="step", dynamic_ncols=True, smoothing=0.1,
                desc=f"{position}{cfg.task} {cfg.agent.variant} seed {cfg.seed}", file=sys.stderr,
                disable=not sys.stderr.isatty())
-    start_step, loop_t0 = step, time.perf_counter()
+    start_step = step
+    # Seconds of the last chunks, without evaluation; only chunks with updates once there are
+    # some, since seed-frame chunks (no updates) run many times faster.
+    recent, recent_updating = collections.deque(maxlen=5), collections.deque(maxlen=5)
     try:
         while step < cfg.steps:
             t0 = time.perf_counter()
             ts, summary = chunk_fn(ts)
             summary = jax.device_get(summary)
             chunk_s = time.perf_counter() - t0
+            (recent_updating if float(summary.get("updates", 1.0)) > 0 else recent).append(chunk_s)
             prev, step = step, int(ts.step)
             row = {"step": step, "time": time.time(), "wall_s": None, "chunk_s": chunk_s,
                    "env_steps_per_s": (step - prev) / chunk_s,
@@ -575,11 +588,15 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
                 last_result, eval_s = evaluate(step)
                 last_eval = {**_eval_summary(last_result), "eval_s": eval_s}
                 row.update(last_eval)
-                rate = (step - start_step) / (time.perf_counter() - loop_t0)  # evaluations included
+                timed = recent_updating or recent
+                eta = _eta(cfg.steps - step, step - prev, sum(timed) / len(timed), cfg.eval_every, eval_s)
+                # Before the first update no chunk with updates is timed: the ETA is a lower bound.
+                bound = "" if recent_updating or cfg.steps <= cfg.agent.num_seed_frames else ">= "
+                eta = bound + _format_s(eta)
                 _log(f"{position}step {step}/{cfg.steps}: eval return {last_eval['eval_return_mean']:.2f} ± "
                      f"{last_eval['eval_return_std']:.2f}, success {last_eval['eval_success_rate']:.2f}, "
                      f"contacts {last_eval['eval_contacts_mean']:.1f}; {row['env_steps_per_s']:.1f} steps/s "
-                     f"training, ETA {_format_s(max(cfg.steps - step, 0) / rate)}")
+                     f"training, ETA {eta}")
             row["wall_s"] = wall()
             metrics.append(row)
             if writer is not None:

@@ -236,3 +236,6 @@ def test_empty_leaves_round_trip(tmp_path):
     assert restored["act"].shape == (2, 0) and restored["flags"].dtype == jnp.bool_
     assert restored["keys"].shape == (0,) and restored["keys"].dtype == tree["keys"].dtype
     np.testing.assert_array_equal(restored["x"], tree["x"])
+    # All committed alike, as a mix would lower train_chunk to another program than a fresh state.
+    assert {x.committed for x in jax.tree.leaves(restored) if x.size} == {True}
+    assert restored["act"].committed and restored["flags"].committed and restored["keys"].committed

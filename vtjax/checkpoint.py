@@ -216,9 +216,16 @@ def _wrap_keys(restored, template, impls: dict):
         if math.prod(t.shape) == 0:
             if _is_key(t):
                 data = jax.eval_shape(jax.random.key_data, jax.ShapeDtypeStruct(t.shape, t.dtype))
-                return jax.random.wrap_key_data(jnp.zeros(data.shape, data.dtype), impl=impls.get(
-                    jax.tree_util.keystr(path), "threefry2x32"))
-            return jnp.zeros(t.shape, t.dtype)
+                empty = jax.random.wrap_key_data(jnp.zeros(data.shape, data.dtype),
+                                                 impl=impls.get(jax.tree_util.keystr(path), "threefry2x32"))
+            else:
+                empty = jnp.zeros(t.shape, t.dtype)
+            # Committed to a device like orbax's arrays: a mix of committed and uncommitted leaves
+            # lowers to another program than the saved state did (a compilation cache miss).
+            sharding = getattr(t, "sharding", None)
+            if not isinstance(sharding, jax.sharding.Sharding):
+                sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+            return jax.device_put(empty, sharding)
         if not _is_key(t):
             return r
         name = jax.tree_util.keystr(path)
