@@ -61,6 +61,37 @@ def bench_physics(task: str, batch: int, seconds: float) -> dict:
             "compile_s": compile_s}
 
 
+def bench_render(task: str, batch: int, seconds: float, what: str, size: int = 84) -> dict:
+    """Camera images/s or tactile imprints/s (all pads of one env = one imprint each) at 84 x 84."""
+    env = vtjax.make(task, sensors=("camera", "tactile", "proprio"), image_size=size)
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), batch))
+    if what == "camera":
+        fn = jax.jit(jax.vmap(lambda s: env.render(s)["rgb"]))
+        per_call = batch
+    else:
+        fn = jax.jit(jax.vmap(lambda s: env.imprints(s.data, s.info["sys"])))
+        per_call = batch * len(env.pad_geoms)
+    compile_s, dt = _timed(fn, states, seconds=seconds)
+    unit = "images/s" if what == "camera" else "imprints/s"
+    return {"what": f"{what} {task} {size}px", "batch": batch, "steps_per_s": per_call / dt, "compile_s": compile_s,
+            "note": unit}
+
+
+def bench_full_env(task: str, batch: int, seconds: float) -> dict:
+    """Env control steps/s with camera + tactile + proprio at 84 x 84 (physics + both renderers)."""
+    env = vtjax.make(task, sensors=("camera", "tactile", "proprio"))
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), batch))
+    actions = jax.random.uniform(jax.random.key(1), (STEPS_PER_CALL, batch, env.action_size), minval=-1, maxval=1)
+
+    @jax.jit
+    def run(s, a):
+        return jax.lax.scan(lambda s, a_t: (env.batch_step(s, a_t), None), s, a)[0]
+
+    compile_s, per_call = _timed(run, states, actions, seconds=seconds)
+    return {"what": f"env camera+tactile+proprio {task}", "batch": batch,
+            "steps_per_s": batch * STEPS_PER_CALL / per_call, "compile_s": compile_s}
+
+
 def bench_c_mujoco(task: str, seconds: float) -> dict:
     """C MuJoCo mj_step on the same model (no controller), as control steps/s (10 substeps each)."""
     env = vtjax.make(task, sensors=("proprio",))
@@ -101,7 +132,7 @@ def machine() -> str:
 
 
 def table(rows: list[dict]) -> str:
-    out = ["| what | batch | control steps/s | compile s | note |", "|---|---:|---:|---:|---|"]
+    out = ["| what | batch | rate (control steps/s unless noted) | compile s | note |", "|---|---:|---:|---:|---|"]
     for r in rows:
         out.append(f"| {r['what']} | {r['batch']} | {r['steps_per_s']:,.0f} | {r['compile_s']:.1f} | {r.get('note', '')} |")
     return "\n".join(out)
@@ -109,14 +140,15 @@ def table(rows: list[dict]) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--only", default="physics", help="comma list of sections: physics (default: physics)")
+    p.add_argument("--only", default="physics,render,env",
+                   help="comma list of sections: physics, render, env (default: all three)")
     p.add_argument("--tasks", default=",".join(vtjax.TASKS), help="comma list of tasks (default: all)")
     p.add_argument("--batch", default="1,16,128", help="comma list of batch sizes (default: 1,16,128)")
     p.add_argument("--seconds", type=float, default=3.0, help="minimum timed seconds per measurement (default: 3)")
     p.add_argument("--no-write", action="store_true", help="print the table but do not append to BENCHMARKS.md")
     args = p.parse_args(argv)
     sections = [s for s in args.only.split(",") if s]
-    valid = {"physics"}
+    valid = {"physics", "render", "env"}
     bad = [s for s in sections if s not in valid]
     if bad:
         p.error(f"unknown section(s) {', '.join(bad)}; valid: {', '.join(sorted(valid))}")
@@ -138,6 +170,17 @@ def main(argv=None) -> int:
             print(table(rows[-1:]).splitlines()[-1], flush=True)
             for b in batches:
                 rows.append(bench_physics(task, b, args.seconds))
+                print(table(rows[-1:]).splitlines()[-1], flush=True)
+    if "render" in sections:
+        for task in tasks:
+            for what in ("camera", "tactile"):
+                for b in batches:
+                    rows.append(bench_render(task, b, args.seconds, what))
+                    print(table(rows[-1:]).splitlines()[-1], flush=True)
+    if "env" in sections:
+        for task in tasks:
+            for b in batches:
+                rows.append(bench_full_env(task, b, args.seconds))
                 print(table(rows[-1:]).splitlines()[-1], flush=True)
     text = table(rows)
     header = (f"## {datetime.date.today().isoformat()}: {', '.join(sections)}\n\n"

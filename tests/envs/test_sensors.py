@@ -86,3 +86,13 @@ def test_dr_visual_changes_images_not_physics():
     # DR off: identical states give bit-identical images.
     again = jax.jit(jax.vmap(plain.reset))(keys)
     np.testing.assert_array_equal(np.asarray(a.obs["camera"]), np.asarray(again.obs["camera"]))
+
+
+def test_dr_visual_keeps_reach_features_the_cylinder_colour():
+    env = vtjax.make("tactile_reach", sensors=("camera",), image_size=16, dr="visual")
+    params = jax.jit(jax.vmap(env.visual_params))(jax.random.split(jax.random.key(0), 4))
+    rgb = np.asarray(params.geom_rgb)
+    cylinder = env.mj_model.geom("cylinder_visual").id
+    for g in env.feature_geoms:
+        np.testing.assert_array_equal(rgb[:, g], rgb[:, cylinder])
+    assert np.std(rgb[:, cylinder], axis=0).max() > 0

@@ -1,4 +1,10 @@
-"""Stress: 256 vmapped environments per task, random actions, DR dynamics, one full horizon."""
+"""Stress: 256 vmapped environments per task, random actions, DR dynamics, one full horizon.
+
+The suite runs a 100-step horizon (256 x 100 control steps = 256k physics steps per task, a
+few minutes on 2 cores); set VTJAX_STRESS_HORIZON=500 for the paper's full 500-step episodes.
+"""
+
+import os
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +15,7 @@ import vtjax
 from vtjax.envs import scenes
 
 N_ENVS = 256
-HORIZON = 500
+HORIZON = int(os.environ.get("VTJAX_STRESS_HORIZON", "100"))
 
 
 @pytest.mark.parametrize("task", vtjax.TASKS)

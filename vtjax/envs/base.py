@@ -198,7 +198,11 @@ class Env:
             return self.visual_defaults
         from vtjax import render
 
-        return render.randomize_visual(key, self.visual_defaults)
+        return render.randomize_visual(key, self.visual_defaults, render.VisualDRConfig(color_groups=self.colour_groups()))
+
+    def colour_groups(self) -> tuple[int, ...] | None:
+        """Geoms that DR Visual recolours together (one group id per geom); None: each alone."""
+        return None
 
     def reset(self, key: jax.Array) -> State:
         """A fresh episode from `key` (a jax PRNG key). Pure; vmap over keys for a batch."""

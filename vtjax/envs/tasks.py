@@ -20,6 +20,14 @@ def yaw_quat(yaw: jax.Array) -> jax.Array:
     return jnp.array([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)])
 
 
+def sample_placement(key: jax.Array, x_range, y_range, yaw_range) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Uniform (x, y, yaw) of an object on the table, each within its (low, high) range."""
+    lo = jnp.array([x_range[0], y_range[0], yaw_range[0]])
+    hi = jnp.array([x_range[1], y_range[1], yaw_range[1]])
+    x, y, yaw = jax.random.uniform(key, (3,), minval=lo, maxval=hi)
+    return x, y, yaw
+
+
 def reach_reward(distance: jax.Array) -> jax.Array:
     """robosuite's reaching term, 1 - tanh(10 d)."""
     return 1.0 - jnp.tanh(10.0 * distance)
@@ -61,11 +69,16 @@ class TactileReach(Env):
         self.pad_site = _id(m, _SITE, "palm_pad")
         self.feature_geoms = tuple(_id(m, _GEOM, f"feature_{f}") for f in scenes.REACH_FEATURES)
 
+    def colour_groups(self):
+        # The features keep the cylinder's colour under DR Visual: only touch tells them apart.
+        groups = list(range(self.mj_model.ngeom))
+        cylinder = _id(self.mj_model, _GEOM, "cylinder_visual")
+        for g in self.feature_geoms:
+            groups[g] = cylinder
+        return tuple(groups)
+
     def _reset_task(self, key, data, sys):
-        kx, ky, kyaw = jax.random.split(key, 3)
-        x = jax.random.uniform(kx, (), minval=self.x_range[0], maxval=self.x_range[1])
-        y = jax.random.uniform(ky, (), minval=self.y_range[0], maxval=self.y_range[1])
-        yaw = jax.random.uniform(kyaw, (), minval=-jnp.pi, maxval=jnp.pi)
+        x, y, yaw = sample_placement(key, self.x_range, self.y_range, (-jnp.pi, jnp.pi))
         pos = jnp.array([x, y, scenes.TABLE_TOP + scenes.REACH_CYLINDER_HALF_HEIGHT])
         data = data.replace(mocap_pos=data.mocap_pos.at[self.mocap_id].set(pos),
                             mocap_quat=data.mocap_quat.at[self.mocap_id].set(yaw_quat(yaw)))
@@ -117,10 +130,7 @@ class Door(Env):
         self.lock_eq = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, "door_lock")
 
     def _reset_task(self, key, data, sys):
-        kx, ky, kyaw = jax.random.split(key, 3)
-        x = jax.random.uniform(kx, (), minval=self.x_range[0], maxval=self.x_range[1])
-        y = jax.random.uniform(ky, (), minval=self.y_range[0], maxval=self.y_range[1])
-        yaw = jax.random.uniform(kyaw, (), minval=self.yaw_range[0], maxval=self.yaw_range[1])
+        x, y, yaw = sample_placement(key, self.x_range, self.y_range, self.yaw_range)
         body_pos = jnp.asarray(self.mj_model.body_pos, jnp.float32)
         body_quat = jnp.asarray(self.mj_model.body_quat, jnp.float32)
         sys = dict(sys)
