@@ -121,12 +121,12 @@ def build_parser() -> argparse.ArgumentParser:
     d, a = _DEFAULT, _DEFAULT.agent
     p = _Parser(
         prog=PROG,
-        description="Train a DrQ-v2-family agent on a vtjax task (defaults: the paper's main run). "
-                    "Settings apply in this order, later ones winning: the preset, --config, the "
-                    "flags below, --set.",
+        description="Train a DrQ-v2-family agent on a vtjax task (defaults: the paper's main run).\n"
+                    "Settings apply in this order, later ones winning: the preset, --config, the flags\n"
+                    "below, --set. The paper's 600,000-frame replay at 84 px takes about 17 GB of memory.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="Run folder: config.json, metrics.csv, metrics.jsonl (one row per chunk of "
-               "chunk_steps x num_envs agent steps), eval.json (final evaluation per episode), "
+        epilog="Run folder: config.json, metrics.csv, metrics.jsonl (one row per chunk of\n"
+               "chunk_steps x num_envs agent steps), eval.json (final evaluation per episode),\n"
                "checkpoints/. TensorBoard event files (tb/) only if tensorboardX or torch is installed.\n"
                "Exit status: 0 done, 2 bad input (nothing written), 130 interrupted (resume with --resume).",
     )
@@ -546,6 +546,10 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
         _log(f"{position}initialised in {time.perf_counter() - t_start:.1f} s")
     ckpts = ckpt.Checkpoints(run_dir / ckpt.CHECKPOINT_DIR, keep=opts.keep)
     step = int(ts.step)
+    state_gb = sum(x.nbytes for x in jax.tree.leaves(ts)) / 1e9
+    replay_gb = sum(x.nbytes for x in jax.tree.leaves(getattr(ts, "buffer", ()))) / 1e9
+    _log(f"{position}train state {state_gb:.2f} GB (replay {replay_gb:.2f} GB), about what each checkpoint "
+         f"writes before compression")
     wall = lambda: wall0 + time.perf_counter() - t_start  # noqa: E731
 
     fns, compile_s, compile_wall = _compile_all({"train_chunk": (trainer.train_chunk, (ts,)),
