@@ -1,7 +1,8 @@
 """make_train: the compiled collection + update loop, and learning on a small CPU problem.
 
-One trainer is compiled once for the module (a few minutes on 2 cores) and trained for 2,000
-agent steps; the tests read its history.
+One trainer is compiled once for the module (a few minutes on 2 cores) and trained for 3,000
+agent steps; the tests read its history. (At 2,000 steps the same agent was only 2.6x a
+random policy; at 3,000 it reached an eval return of 1.01 against ~0.08 for random.)
 
 Learning configuration (stated here as the issue asks): TactileReach with camera (16 x 16)
 and proprio, 25-step episodes, 4 parallel envs, MP-DrQv2 with a smaller network (feature 32,
@@ -16,7 +17,7 @@ import pytest
 from vtjax.agents import make_config
 from vtjax.train import TrainConfig, chunks_needed, make_train
 
-STEPS = 2000
+STEPS = 3000
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +59,7 @@ def test_steps_and_update_to_data_ratio(trained):
     trainer, ts, history, _, _ = trained
     assert int(ts.step) == STEPS
     # DrQ-v2: one update per 2 agent steps from the step the 400 seed frames are in: with 4
-    # envs, 2 updates on each iteration that ends at step 400, 404, ..., 2000.
+    # envs, 2 updates on each iteration that ends at step 400, 404, ..., 3000.
     updates = sum(h["updates"] for h in history)
     assert updates == 2 * ((STEPS - 400) // 4 + 1)
     assert all(np.isfinite(h["critic_loss"]) and np.isfinite(h["actor_loss"]) for h in history)
@@ -66,9 +67,9 @@ def test_steps_and_update_to_data_ratio(trained):
 
 def test_replay_holds_every_frame(trained):
     _, ts, _, _, _ = trained
-    # Per env: the first reset frame, 500 step frames, and each of the 20 episode ends writes
+    # Per env: the first reset frame, 750 step frames, and each of the 30 episode ends writes
     # one more slot (the final frame, then the next episode's first).
-    np.testing.assert_array_equal(np.asarray(ts.buffer.written), [521] * 4)
+    np.testing.assert_array_equal(np.asarray(ts.buffer.written), [781] * 4)
 
 
 def test_learns_to_beat_a_random_policy(trained):
