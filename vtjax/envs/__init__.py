@@ -11,9 +11,6 @@ TASKS: tuple[str, ...] = ("tactile_reach", "door", "tactile_lift")
 SENSORS: tuple[str, ...] = ("camera", "tactile", "proprio")
 DR_MODES: tuple[str, ...] = ("dynamics", "visual")
 CAMERAS: tuple[str, ...] = ("agentview", "frontview")
-# Sensors and DR modes this build can produce (the renderer adds camera, tactile, visual).
-AVAILABLE_SENSORS: tuple[str, ...] = SENSORS
-AVAILABLE_DR: tuple[str, ...] = DR_MODES
 
 
 def _as_tuple(value: str | Iterable[str] | None, what: str) -> tuple[str, ...]:
@@ -50,17 +47,12 @@ def make(task: str, sensors: str | Iterable[str] = ("proprio",), dr: str | Itera
     for s in sensors:
         if s not in SENSORS:
             raise ValueError(f"unknown sensor {s!r}; valid sensors: {', '.join(SENSORS)}")
-        if s not in AVAILABLE_SENSORS:
-            raise ValueError(f"sensor {s!r} needs the renderer, which this build lacks; available: "
-                             f"{', '.join(AVAILABLE_SENSORS)}")
     if len(set(sensors)) != len(sensors):
         raise ValueError(f"sensors listed twice: {sensors!r}")
     dr = _as_tuple(dr, "dr")
     for d in dr:
         if d not in DR_MODES:
             raise ValueError(f"unknown domain randomisation {d!r}; valid: {', '.join(DR_MODES)} (or None)")
-        if d not in AVAILABLE_DR:
-            raise ValueError(f"dr={d!r} needs the renderer, which this build lacks; available: {', '.join(AVAILABLE_DR)}")
     if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon <= 0:
         raise ValueError(f"horizon must be a positive integer number of control steps, got {horizon!r}")
     if isinstance(image_size, bool) or not isinstance(image_size, int) or not 8 <= image_size <= 1024:
@@ -72,4 +64,4 @@ def make(task: str, sensors: str | Iterable[str] = ("proprio",), dr: str | Itera
                               **task_kwargs)
 
 
-__all__ = ["AVAILABLE_DR", "AVAILABLE_SENSORS", "DR_MODES", "Env", "SENSORS", "State", "TASKS", "make"]
+__all__ = ["CAMERAS", "DR_MODES", "Env", "SENSORS", "State", "TASKS", "make"]

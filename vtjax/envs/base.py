@@ -79,10 +79,10 @@ class Env:
             qpos=tuple(int(m.jnt_qposadr[j]) for j in joints),
             joint=joints,
             site=site,
-            site_body=int(m.site_bodyid[site]),
         )
         self.pad_geoms = tuple(_id(m, mujoco.mjtObj.mjOBJ_GEOM, p) for p in self.pad_names)
         self.robot_bodies = self._subtree(_id(m, mujoco.mjtObj.mjOBJ_BODY, "mount"))
+        self.robot_geoms = tuple(g for g in range(m.ngeom) if m.geom_bodyid[g] in self.robot_bodies)
         self.object_bodies = tuple(
             b for name in self.object_body_names for b in self._subtree(_id(m, mujoco.mjtObj.mjOBJ_BODY, name)))
         self.n_substeps = scenes.N_SUBSTEPS
@@ -165,11 +165,6 @@ class Env:
         other = jnp.where(g1_pad, c.geom2, c.geom1)
         hit = (g1_pad | g2_pad) & ~jnp.isin(other, robot) & (c.dist < -PAD_CONTACT_DEPTH)
         return jnp.any(hit)
-
-    @property
-    def robot_geoms(self) -> tuple[int, ...]:
-        m = self.mj_model
-        return tuple(g for g in range(m.ngeom) if m.geom_bodyid[g] in self.robot_bodies)
 
     # ------------------------------------------------------------------ API
     def model_with(self, sys: dict[str, jax.Array]) -> mjx.Model:

@@ -34,7 +34,6 @@ class ArmIndex(NamedTuple):
     qpos: tuple[int, ...]
     joint: tuple[int, ...]
     site: int
-    site_body: int
 
 
 class Goal(NamedTuple):
