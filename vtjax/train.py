@@ -166,6 +166,9 @@ def make_train(cfg: TrainConfig) -> Trainer:
             "episode_contacts_sum": jnp.sum(jnp.where(env_state.done, m["episode_contacts"], 0.0)),
             "reward_mean": jnp.mean(env_state.reward),
             "contact_mean": jnp.mean(env_state.info["contact"].astype(jnp.float32)),
+            # Non-finite values among the float observations and rewards (the NaN guard's input).
+            "nonfinite_obs": sum(jnp.sum(~jnp.isfinite(v)) for v in jax.tree.leaves((frame, env_state.reward))
+                                 if jnp.issubdtype(v.dtype, jnp.floating)).astype(jnp.float32),
         }
         ts = ts.replace(agent=agent, buffer=buffer, env_state=env_state, frames=frames, key=key, step=step,
                         iteration=ts.iteration + 1)
@@ -193,27 +196,39 @@ def make_train(cfg: TrainConfig) -> Trainer:
             summary[f"train_episode_{name}"] = jnp.sum(out[f"episode_{name}_sum"]) / jnp.maximum(episodes, 1.0)
         summary["train_reward_mean"] = jnp.mean(out["reward_mean"])
         summary["train_contact_rate"] = jnp.mean(out["contact_mean"])
+        summary["nonfinite_obs"] = jnp.sum(out["nonfinite_obs"])
         return ts, summary
 
-    def evaluate(agent: drqv2.AgentState, key: jax.Array) -> dict:
-        """eval_episodes full episodes in parallel with the mean action: per-episode arrays."""
-        m = cfg.eval_episodes
-        state = jax.vmap(eval_env.reset)(jax.random.split(key, m))
-        frames = frame_stack.init(env_frame(state.obs, state.info["contact"]), agent_cfg.frame_stack)
-
-        def body(carry, _):
-            state, frames = carry
-            action = drqv2.act(agent, frame_stack.stack_frames(frames), 0, key, eval_mode=True)
-            state = jax.vmap(eval_env.advance)(state, action)
-            frames = frame_stack.push(frames, env_frame(state.obs, state.info["contact"]), state.done)
-            return (state, frames), None
-
-        (state, _), _ = jax.lax.scan(body, (state, frames), None, length=cfg.horizon)
-        met = state.metrics
-        return {"return": met["return"], "success": met["success_any"], "contacts": met["contacts"]}
-
     return Trainer(config=cfg, env=env, init=jax.jit(init), train_chunk=jax.jit(train_chunk, donate_argnums=0),
-                   evaluate=jax.jit(evaluate), iterations_per_chunk=iters)
+                   evaluate=jax.jit(lambda agent, key: evaluate(agent, eval_env, key, cfg.eval_episodes)),
+                   iterations_per_chunk=iters)
+
+
+def evaluate(agent: drqv2.AgentState, env, key: jax.Array, episodes: int, dr=None) -> dict:
+    """`episodes` full episodes of `env` in parallel with the deterministic (mean) action.
+
+    Returns per-episode arrays: "return" (sum of rewards), "success" (any success step) and
+    "contacts" (control steps with tactile contact). `dr` (None, "dynamics", "visual" or a
+    tuple) evaluates under that randomisation instead of `env`'s own; `env` and `episodes`
+    are static (wrap with `jax.jit(..., static_argnums=(1, 3))` or close over them).
+    """
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes <= 0:
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    if dr is not None:
+        env = env.with_dr(dr)
+    state = jax.vmap(env.reset)(jax.random.split(key, episodes))
+    frames = frame_stack.init(env_frame(state.obs, state.info["contact"]), agent.config.frame_stack)
+
+    def body(carry, _):
+        state, frames = carry
+        action = drqv2.act(agent, frame_stack.stack_frames(frames), 0, key, eval_mode=True)
+        state = jax.vmap(env.advance)(state, action)
+        frames = frame_stack.push(frames, env_frame(state.obs, state.info["contact"]), state.done)
+        return (state, frames), None
+
+    (state, _), _ = jax.lax.scan(body, (state, frames), None, length=env.horizon)
+    met = state.metrics
+    return {"return": met["return"], "success": met["success_any"], "contacts": met["contacts"]}
 
 
 def chunks_needed(cfg: TrainConfig) -> int:

@@ -69,6 +69,7 @@ class Env:
         self.dr = tuple(dr)
         self.horizon = int(horizon)
         self.image_size = int(image_size)
+        self.camera = camera
         self.mj_model = self._build_model()
         self.mjx_model = mjx.put_model(self.mj_model)
         m = self.mj_model
@@ -101,6 +102,18 @@ class Env:
         self.tactile_sensors = tuple(
             render.tactile_sensor(m, g, exclude_geoms=self.robot_geoms, resolution=self.image_size)
             for g in self.pad_geoms)
+
+    @property
+    def task_kwargs(self) -> dict:
+        """The task options this env was made with (the `**task_kwargs` of `vtjax.make`)."""
+        return {}
+
+    def with_dr(self, dr) -> "Env":
+        """The same task, sensors, horizon, image size and camera under another randomisation."""
+        from vtjax.envs import make
+
+        return make(self.name, sensors=self.sensors, dr=dr, horizon=self.horizon, image_size=self.image_size,
+                    camera=self.camera, **self.task_kwargs)
 
     # ------------------------------------------------------------------ hooks
     def _build_model(self) -> mujoco.MjModel:

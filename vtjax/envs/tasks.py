@@ -58,6 +58,10 @@ class TactileReach(Env):
         self.target = target
         super().__init__(*args, **kwargs)
 
+    @property
+    def task_kwargs(self) -> dict:
+        return {"target": self.target}
+
     def _build_model(self) -> mujoco.MjModel:
         return mujoco.MjModel.from_xml_string(scenes.tactile_reach_xml())
 
