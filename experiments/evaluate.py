@@ -1,0 +1,408 @@
+"""Evaluate a finished run with the paper's protocol (Table I, SPEC section 5).
+
+    python experiments/evaluate.py runs/tactile_reach-mp_drqv2-20250101-120000
+    python experiments/evaluate.py RUN_DIR --protocol dr_visual --videos 2
+
+1. Every seed of the run, from its newest checkpoint, plays --episodes (5) episodes in the
+   "Same" environment (no randomisation) with the deterministic (mean) action; the same
+   episode keys for every seed. This is Table I's training row (all seeds x 5 episodes).
+2. The seed with the highest mean return is the best seed (ties: the lowest seed).
+3. The best seed plays --best-episodes (10) episodes under each chosen protocol: Same (no
+   randomisation), DR Dynamics (object physics re-drawn per episode) and DR Visual (lights,
+   camera pose and colours re-drawn per episode). --protocol all runs all three.
+
+Writes RUN_DIR/evaluation.json and evaluation.csv (per row: mean, std, per-episode returns,
+success rate, tactile contacts), and with --videos N, N episodes of the best seed as GIFs in
+RUN_DIR/videos/ (camera view beside the tactile imprints). Protocols evaluated earlier for the
+same best seed, checkpoint step, episode count and --seed are kept in evaluation.json.
+Each protocol's episodes come from its own key (fold_in(key(--seed), index)), so a protocol
+gives the same numbers whether evaluated alone or with --protocol all.
+
+Exit status: 0 done, 2 bad input (a message, nothing written), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import datetime
+import io
+import json
+import os
+import pathlib
+import sys
+import time
+
+HERE = pathlib.Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+import vtjax  # noqa: E402  (sets CPU XLA flags before jax starts)
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from vtjax import checkpoint as ckpt  # noqa: E402
+from vtjax import train  # noqa: E402
+
+from runfolders import EVALUATION_FILE, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS  # noqa: E402
+
+PROG = "evaluate.py"
+CSV_FILE = "evaluation.csv"
+VIDEO_DIR = "videos"
+PROTOCOL_CHOICES = (*PROTOCOLS, "all")
+CSV_COLUMNS = ("protocol", "seed", "step", "episodes", "return_mean", "return_std", "success_rate", "contacts_mean",
+               "returns")
+
+
+class UsageError(Exception):
+    """Bad input: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UsageError(message)
+
+
+def _count(minimum: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}")
+        return value
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run_dir", type=pathlib.Path, metavar="RUN_DIR", help="a run folder written by experiments/run.py")
+    p.add_argument("--protocol", default="all", metavar="PROTOCOL",
+                   help=f"one of {', '.join(PROTOCOL_CHOICES)}: the best seed's evaluation environment(s) "
+                        "(default: all)")
+    p.add_argument("--episodes", type=_count(1), default=5,
+                   help="episodes per seed for the all-seeds row and the choice of the best seed (default: 5)")
+    p.add_argument("--best-episodes", type=_count(1), default=10,
+                   help="episodes of the best seed under each protocol (default: 10)")
+    p.add_argument("--seed", type=_count(0), default=0, help="PRNG seed of the evaluation episodes (default: 0)")
+    p.add_argument("--out", type=pathlib.Path,
+                   help=f"evaluation JSON path; the CSV goes beside it (default: RUN_DIR/{EVALUATION_FILE})")
+    p.add_argument("--videos", type=_count(0), default=0,
+                   help=f"GIFs of this many of the best seed's evaluation episodes in RUN_DIR/{VIDEO_DIR}/, at most "
+                        "--best-episodes (default: 0)")
+    p.add_argument("--video-protocol", metavar="PROTOCOL",
+                   help=f"protocol of the video episodes, one of {', '.join(PROTOCOLS)} (default: same if "
+                        "evaluated, else the first protocol evaluated)")
+    p.add_argument("--video-size", type=_count(16),
+                   help="camera render side in pixels for the videos (default: the run's image size, the agent's "
+                        "own view)")
+    return p
+
+
+# ---------------------------------------------------------------------- loading
+
+@dataclasses.dataclass
+class LoadedRun:
+    run_dir: pathlib.Path
+    record: dict
+    config: train.TrainConfig
+    trainer: train.Trainer
+    agents: dict  # {seed: AgentState}
+    steps: dict  # {seed: checkpoint step}
+    missing: list  # seeds without any checkpoint
+
+
+def _seed_dirs(run_dir: pathlib.Path, seeds) -> dict:
+    return {seeds[0]: run_dir} if len(seeds) == 1 else {s: run_dir / f"seed_{s}" for s in seeds}
+
+
+def load_run(run_dir: pathlib.Path) -> LoadedRun:
+    """Config, trainer and the newest agent of every seed; UsageError for anything unusable."""
+    if not run_dir.exists():
+        raise UsageError(f"no run folder {run_dir}")
+    if not run_dir.is_dir():
+        raise UsageError(f"{run_dir} is not a folder")
+    try:
+        record = ckpt.read_run_config(run_dir)
+        cfg = ckpt.config_from_dict(record["config"])
+    except ckpt.CheckpointError as e:
+        raise UsageError(str(e)) from None
+    except (ValueError, TypeError) as e:
+        raise UsageError(f"{run_dir / ckpt.CONFIG_FILE}: {e}") from None
+    seeds = record.get("seeds") or [cfg.seed]
+    if not isinstance(seeds, list) or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        raise UsageError(f"{run_dir / ckpt.CONFIG_FILE}: \"seeds\" must be a list of integers, got {seeds!r}")
+    dirs = _seed_dirs(run_dir, seeds)
+
+    found, missing = {}, []
+    for seed, d in dirs.items():
+        if not (d / ckpt.CHECKPOINT_DIR).is_dir():
+            missing.append(seed)
+            continue
+        try:
+            with ckpt.Checkpoints(d / ckpt.CHECKPOINT_DIR, create=False) as c:
+                step = c.latest_step()
+        except ckpt.CheckpointError as e:
+            raise UsageError(str(e)) from None
+        if step is None:
+            missing.append(seed)
+        else:
+            found[seed] = d
+    if not found:
+        where = ", ".join(str(d / ckpt.CHECKPOINT_DIR) for d in dirs.values())
+        raise UsageError(f"no checkpoint to evaluate in {run_dir} (looked in {where}); train it with "
+                         f"experiments/run.py first")
+    try:
+        trainer = train.make_train(dataclasses.replace(cfg, seed=min(found)))
+    except ValueError as e:
+        raise UsageError(f"{run_dir / ckpt.CONFIG_FILE}: {e}") from None
+    template = jax.eval_shape(trainer.init, jax.random.key(0)).agent
+    agents, steps = {}, {}
+    for seed, d in found.items():
+        try:
+            with ckpt.Checkpoints(d / ckpt.CHECKPOINT_DIR, create=False) as c:
+                agent, meta = c.restore_agent(template)
+        except ckpt.CheckpointError as e:
+            raise UsageError(str(e)) from None
+        agents[seed], steps[seed] = agent, int(meta["step"])
+    return LoadedRun(run_dir, record, cfg, trainer, agents, steps, missing)
+
+
+# ---------------------------------------------------------------------- evaluation
+
+def _summary(result: dict) -> dict:
+    ret = np.asarray(result["return"], np.float64)
+    return {"episodes": int(ret.size), "return_mean": float(ret.mean()), "return_std": float(ret.std()),
+            "success_rate": float(np.mean(np.asarray(result["success"], np.float64))),
+            "contacts_mean": float(np.mean(np.asarray(result["contacts"], np.float64))),
+            "per_episode": {k: np.asarray(v, np.float64).tolist() for k, v in result.items()}}
+
+
+class Evaluator:
+    """Jit-compiled `vtjax.train.evaluate` per (protocol, episodes), shared by all seeds."""
+
+    def __init__(self, loaded: LoadedRun):
+        self.loaded = loaded
+        self.env = train.make_env(loaded.config, dr=None)
+        self.envs = {"same": self.env}
+        self._fns = {}
+
+    def env_of(self, protocol: str):
+        if protocol not in self.envs:
+            self.envs[protocol] = self.env.with_dr(PROTOCOL_DR[protocol])
+        return self.envs[protocol]
+
+    def fn(self, protocol: str, episodes: int):
+        if (protocol, episodes) not in self._fns:
+            cfg = self.loaded.config
+            if protocol == "same" and episodes == cfg.eval_episodes:
+                fn = self.loaded.trainer.evaluate  # run.py's own evaluation program: a compilation cache hit
+            else:
+                env = self.env_of(protocol)
+                fn = jax.jit(lambda agent, key: train.evaluate(agent, env, key, episodes))
+            self._fns[protocol, episodes] = fn
+        return self._fns[protocol, episodes]
+
+    def __call__(self, protocol: str, agent, key, episodes: int) -> dict:
+        return jax.device_get(self.fn(protocol, episodes)(agent, key))
+
+
+def protocol_key(base: jax.Array, protocol: str) -> jax.Array:
+    return jax.random.fold_in(base, 1 + PROTOCOLS.index(protocol))
+
+
+def _log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def evaluate_run(loaded: LoadedRun, protocols, episodes: int, best_episodes: int, seed: int) -> dict:
+    """The evaluation record (what evaluation.json holds, less the merge with an older one)."""
+    ev = Evaluator(loaded)
+    base = jax.random.key(seed)
+    per_seed = {}
+    for s, agent in sorted(loaded.agents.items()):
+        t0 = time.perf_counter()
+        per_seed[s] = {"step": loaded.steps[s], **_summary(ev("same", agent, jax.random.fold_in(base, 0), episodes))}
+        _log(f"seed {s} (step {loaded.steps[s]}): {episodes} episodes, return {per_seed[s]['return_mean']:.2f} ± "
+             f"{per_seed[s]['return_std']:.2f} ({time.perf_counter() - t0:.1f} s)")
+    best = max(per_seed, key=lambda s: (per_seed[s]["return_mean"], -s))
+    pooled = {k: [x for s in per_seed.values() for x in s["per_episode"][k]] for k in ("return", "success", "contacts")}
+    training = {"seeds": sorted(per_seed), "episodes_per_seed": episodes, **_summary(pooled),
+                "seed_means_std": float(np.std([s["return_mean"] for s in per_seed.values()]))}
+    training.pop("per_episode")
+    out_protocols = {}
+    for p in protocols:
+        t0 = time.perf_counter()
+        result = ev(p, loaded.agents[best], protocol_key(base, p), best_episodes)
+        out_protocols[p] = {"label": PROTOCOL_LABELS[p], "dr": PROTOCOL_DR[p], "seed": best,
+                            "step": loaded.steps[best], **_summary(result)}
+        _log(f"best seed {best}, {PROTOCOL_LABELS[p]}: {best_episodes} episodes, return "
+             f"{out_protocols[p]['return_mean']:.2f} ± {out_protocols[p]['return_std']:.2f} "
+             f"({time.perf_counter() - t0:.1f} s)")
+    cfg = loaded.config
+    return {
+        "run": str(loaded.run_dir), "task": cfg.task, "agent": cfg.agent.variant, "sensors": list(cfg.sensors),
+        "train_dr": cfg.agent.train_dr, "train_steps": cfg.steps, "eval_seed": seed,
+        "seeds": {str(s): v for s, v in per_seed.items()}, "missing_seeds": loaded.missing,
+        "training": training, "best_seed": best, "best_step": loaded.steps[best], "best_episodes": best_episodes,
+        "protocols": out_protocols,
+        "created": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "versions": {"vtjax": vtjax.__version__, "jax": jax.__version__},
+        "_evaluator": ev,
+    }
+
+
+def merge_previous(record: dict, previous) -> dict:
+    """Keeps protocols of an older evaluation.json that this one did not redo, when they were
+    evaluated for the same best seed, step, episode count and evaluation seed."""
+    if not isinstance(previous, dict) or not isinstance(previous.get("protocols"), dict):
+        return record
+    same = all(previous.get(k) == record[k] for k in ("best_seed", "best_step", "best_episodes", "eval_seed"))
+    if not same:
+        return record
+    kept = {p: v for p, v in previous["protocols"].items() if p in PROTOCOLS and p not in record["protocols"]}
+    merged = {p: (record["protocols"].get(p) or kept.get(p)) for p in PROTOCOLS
+              if p in record["protocols"] or p in kept}
+    return {**record, "protocols": merged}
+
+
+# ---------------------------------------------------------------------- output
+
+def csv_rows(record: dict) -> list[dict]:
+    def row(protocol, seed, step, s, returns):
+        return {"protocol": protocol, "seed": seed, "step": step, "episodes": s["episodes"],
+                "return_mean": s["return_mean"], "return_std": s["return_std"], "success_rate": s["success_rate"],
+                "contacts_mean": s["contacts_mean"], "returns": " ".join(f"{r:.4f}" for r in returns)}
+
+    t = record["training"]
+    pooled = [r for s in record["seeds"].values() for r in s["per_episode"]["return"]]
+    steps = sorted({s["step"] for s in record["seeds"].values()})
+    rows = [row("training", "all", "/".join(map(str, steps)), t, pooled)]
+    rows += [row("training", seed, s["step"], s, s["per_episode"]["return"]) for seed, s in record["seeds"].items()]
+    rows += [row(p, v["seed"], v["step"], v, v["per_episode"]["return"]) for p, v in record["protocols"].items()]
+    return rows
+
+
+def format_table(record: dict) -> str:
+    rows = csv_rows(record)
+    head = ("protocol", "seed", "step", "episodes", "return", "success", "contacts")
+    body = [(PROTOCOL_LABELS.get(r["protocol"], r["protocol"]) if r["seed"] == "all" or r["protocol"] != "training"
+             else "  seed", str(r["seed"]), str(r["step"]), str(r["episodes"]),
+             f"{r['return_mean']:.2f} ± {r['return_std']:.2f}", f"{r['success_rate']:.2f}",
+             f"{r['contacts_mean']:.1f}") for r in rows]
+    widths = [max(len(x) for x in col) for col in zip(head, *body)]
+    lines = [f"{record['task']} {record['agent']} ({'+'.join(record['sensors'])}), best seed {record['best_seed']}"]
+    lines.append("  ".join(h.ljust(w) for h, w in zip(head, widths)))
+    lines.append("  ".join("-" * w for w in widths))
+    lines += ["  ".join(x.ljust(w) for x, w in zip(r, widths)) for r in body]
+    return "\n".join(lines)
+
+
+def _write_atomic(path: pathlib.Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_outputs(record: dict, out: pathlib.Path) -> pathlib.Path:
+    csv_path = out.with_name(CSV_FILE) if out.name == EVALUATION_FILE else out.with_suffix(".csv")
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, CSV_COLUMNS)
+    writer.writeheader()
+    writer.writerows(csv_rows(record))
+    _write_atomic(out, json.dumps(record, indent=2, allow_nan=False) + "\n")
+    _write_atomic(csv_path, buf.getvalue())
+    return csv_path
+
+
+# ---------------------------------------------------------------------- main
+
+def _check_args(args) -> tuple[list[str], str | None, pathlib.Path]:
+    if args.protocol not in PROTOCOL_CHOICES:
+        raise UsageError(f"unknown protocol {args.protocol!r}; valid protocols: {', '.join(PROTOCOL_CHOICES)}")
+    protocols = list(PROTOCOLS) if args.protocol == "all" else [args.protocol]
+    video_protocol = None
+    if args.videos:
+        if args.videos > args.best_episodes:
+            raise UsageError(f"--videos {args.videos}: at most --best-episodes ({args.best_episodes}) episodes, "
+                             "the ones the evaluation plays")
+        video_protocol = args.video_protocol or ("same" if "same" in protocols else protocols[0])
+        if video_protocol not in protocols:
+            raise UsageError(f"--video-protocol {video_protocol!r}: choose one of the evaluated protocols "
+                             f"({', '.join(protocols)})")
+    elif args.video_protocol is not None and args.video_protocol not in PROTOCOLS:
+        raise UsageError(f"unknown --video-protocol {args.video_protocol!r}; valid: {', '.join(PROTOCOLS)}")
+    out = args.out if args.out is not None else args.run_dir / EVALUATION_FILE
+    if out.is_dir():
+        raise UsageError(f"--out {out} is a folder; give a file path such as {out / EVALUATION_FILE}")
+    if args.out is not None and not out.parent.is_dir():
+        raise UsageError(f"--out {out}: no folder {out.parent}")
+    return protocols, video_protocol, out
+
+
+def _run(argv) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help
+        return int(e.code or 0)
+    protocols, video_protocol, out = _check_args(args)
+    t0 = time.perf_counter()
+    loaded = load_run(args.run_dir)
+    _log(f"{args.run_dir}: {loaded.config.task} {loaded.config.agent.variant}, seeds "
+         f"{sorted(loaded.agents)} at steps {[loaded.steps[s] for s in sorted(loaded.agents)]}"
+         + (f", no checkpoint for seeds {loaded.missing} (skipped)" if loaded.missing else "")
+         + f"; loaded in {time.perf_counter() - t0:.1f} s")
+    record = evaluate_run(loaded, protocols, args.episodes, args.best_episodes, args.seed)
+    ev = record.pop("_evaluator")
+    videos = []
+    if args.videos:
+        import videos as videos_lib
+
+        best = record["best_seed"]
+        keys = jax.random.split(protocol_key(jax.random.key(args.seed), video_protocol), args.best_episodes)
+        t1 = time.perf_counter()
+        frames = videos_lib.rollout_frames(loaded.agents[best], ev.env_of(video_protocol), keys[:args.videos],
+                                           camera_size=args.video_size)
+        paths = videos_lib.write_gifs(frames, args.run_dir / VIDEO_DIR, prefix=f"{video_protocol}_seed{best}")
+        videos = [{"path": str(p.relative_to(args.run_dir)), "protocol": video_protocol, "seed": best, "episode": i,
+                   "return": float(frames["return"][i])} for i, p in enumerate(paths)]
+        _log(f"wrote {len(paths)} GIF(s) to {args.run_dir / VIDEO_DIR} ({time.perf_counter() - t1:.1f} s)")
+    record["videos"] = videos
+    try:
+        previous = json.loads(out.read_text()) if out.is_file() else None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        _log(f"{out} was unreadable; replaced")
+        previous = None
+    if not videos and isinstance(previous, dict) and previous.get("best_seed") == record["best_seed"]:
+        record["videos"] = previous.get("videos", [])
+    record = merge_previous(record, previous)
+    csv_path = write_outputs(record, out)
+    print(format_table(record))
+    _log(f"wrote {out} and {csv_path}")
+    return 0
+
+
+def _enable_compilation_cache() -> None:
+    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "vtjax" / "jax"))
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line; returns the exit status (0 done, 2 bad input, 130 interrupted)."""
+    _enable_compilation_cache()
+    try:
+        return _run(argv)
+    except UsageError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted; nothing written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,222 @@
+"""The paper's figures from run folders, as PNG (matplotlib, Agg backend).
+
+    python experiments/plots.py runs/                                 # every run under runs/
+    python experiments/plots.py runs/a runs/b --out figures --band std
+    python experiments/plots.py experiments/results/tactile_reach    # learning_curve.py results too
+
+Writes into --out (default: the single PATH given, else the current folder):
+- learning_curves_<task>.png (Fig. 5): evaluation return over agent steps, one line per run
+  (the mean over its seeds) with a band: min-max over seeds (--band minmax, the default) or
+  mean ± std over seeds (--band std); a run of one seed gets ± std over its evaluation
+  episodes. The paper's Table I training number of the run's column is a dashed line.
+- contacts_<task>.png (Fig. 4): tactile contact steps per training episode over agent steps
+  (chunks in which an episode ended), same bands.
+- robustness_<task>.png (Fig. 6 and 7): for runs with an evaluation.json
+  (experiments/evaluate.py), the best seed's return in Same, DR Dynamics and DR Visual, mean
+  with std error bars, grouped by run.
+
+PATHs may be run folders or folders holding them (searched recursively). Run folders of
+experiments/run.py (metrics.jsonl, seed_N/) and of experiments/learning_curve.py (metrics.csv,
+eval.json with every evaluation) both work. Exit status: 0 done, 2 bad input (nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+
+HERE = pathlib.Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from runfolders import PROTOCOL_LABELS, PROTOCOLS, TASK_LABELS, Run, find_runs  # noqa: E402
+
+PROG = "plots.py"
+BANDS = ("minmax", "std")
+
+
+class UsageError(Exception):
+    """Bad input: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("paths", nargs="+", type=pathlib.Path, metavar="PATH", help="run folders or folders holding them")
+    p.add_argument("--out", type=pathlib.Path,
+                   help="folder for the PNGs, created if missing (default: PATH if one is given, else .)")
+    p.add_argument("--band", default="minmax", metavar="BAND",
+                   help=f"band around the mean over seeds: {' or '.join(BANDS)} (default: minmax)")
+    p.add_argument("--dpi", type=int, default=110, help="PNG resolution (default: 110)")
+    return p
+
+
+def _paper_training(run: Run):
+    from table1 import PAPER
+
+    return PAPER.get((run.task, "training", run.column)) if run.column else None
+
+
+def _aggregate(xs: list, ys: list, band: str, spread: list | None = None):
+    """(steps, mean, lo, hi) over seeds on the steps all seeds share (the union if a seed is alone)."""
+    if len(xs) == 1:
+        x, y = np.asarray(xs[0], float), np.asarray(ys[0], float)
+        s = np.asarray(spread[0], float) if spread is not None else np.zeros_like(y)
+        return x, y, y - s, y + s
+    common = sorted(set.intersection(*(set(x) for x in xs)))
+    if not common:
+        common = sorted(set().union(*(set(x) for x in xs)))
+    grid = np.asarray(common, float)
+    stacked = np.stack([np.interp(grid, np.asarray(x, float), np.asarray(y, float)) for x, y in zip(xs, ys)])
+    mean = stacked.mean(0)
+    if band == "std":
+        std = stacked.std(0)
+        return grid, mean, mean - std, mean + std
+    return grid, mean, stacked.min(0), stacked.max(0)
+
+
+def learning_curves(runs: list[Run], out: pathlib.Path, band: str, dpi: int, kind: str) -> list[pathlib.Path]:
+    """kind "return" (Fig. 5) or "contacts" (Fig. 4); one PNG per task with any curve."""
+    written = []
+    for task in sorted({r.task for r in runs}):
+        fig, ax = plt.subplots(figsize=(6.4, 4.0))
+        drawn = 0
+        for i, run in enumerate(r for r in runs if r.task == task):
+            curves = [c for c in run.curves()]
+            if kind == "return":
+                curves = [c for c in curves if c.eval_steps]
+                xs, ys, sp = [c.eval_steps for c in curves], [c.eval_return for c in curves], \
+                    [c.eval_return_std for c in curves]
+            else:
+                curves = [c for c in curves if c.train_steps]
+                xs, ys, sp = [c.train_steps for c in curves], [c.train_contacts for c in curves], None
+            if not curves:
+                continue
+            x, mean, lo, hi = _aggregate(xs, ys, band, sp)
+            colour = f"C{i % 10}"
+            n = len(curves)
+            ax.plot(x, mean, color=colour, marker="o" if len(x) < 8 else None, ms=3,
+                    label=f"{run.label} ({n} seed{'s' if n > 1 else ''})")
+            ax.fill_between(x, lo, hi, color=colour, alpha=0.2, lw=0)
+            paper = _paper_training(run) if kind == "return" else None
+            if paper is not None:
+                ax.axhline(paper[0], color=colour, ls="--", lw=0.8)
+            drawn += 1
+        if not drawn:
+            plt.close(fig)
+            continue
+        band_text = "band: min–max over seeds" if band == "minmax" else "band: ± std over seeds"
+        if kind == "return":
+            band_text += "; one seed: ± std over its episodes"
+        if kind == "return":
+            ax.set(xlabel="agent steps", ylabel="evaluation return", title=f"{TASK_LABELS.get(task, task)}: "
+                   f"evaluation return (mean, {band_text}; dashed: paper at 500k)")
+        else:
+            ax.set(xlabel="agent steps", ylabel="tactile contact steps per episode",
+                   title=f"{TASK_LABELS.get(task, task)}: tactile contacts per training episode ({band_text})")
+        ax.title.set_fontsize(8)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        path = out / f"{'learning_curves' if kind == 'return' else 'contacts'}_{task}.png"
+        _save(fig, path, dpi)
+        written.append(path)
+    return written
+
+
+def robustness(runs: list[Run], out: pathlib.Path, dpi: int) -> list[pathlib.Path]:
+    """Fig. 6/7: per task, bars of Same / DR Dynamics / DR Visual for each evaluated run."""
+    written = []
+    for task in sorted({r.task for r in runs}):
+        evaluated = [(r, r.evaluation) for r in runs if r.task == task]
+        evaluated = [(r, e) for r, e in evaluated if e and isinstance(e.get("protocols"), dict) and e["protocols"]]
+        if not evaluated:
+            continue
+        fig, ax = plt.subplots(figsize=(max(4.0, 1.6 * len(evaluated) + 1.5), 4.0))
+        width = 0.8 / len(PROTOCOLS)
+        for j, p in enumerate(PROTOCOLS):
+            xs, means, stds = [], [], []
+            for i, (_, e) in enumerate(evaluated):
+                v = e["protocols"].get(p)
+                if isinstance(v, dict):
+                    xs.append(i + (j - (len(PROTOCOLS) - 1) / 2) * width)
+                    means.append(v["return_mean"])
+                    stds.append(v["return_std"])
+            if xs:
+                ax.bar(xs, means, width, yerr=stds, capsize=3, color=f"C{j}", label=PROTOCOL_LABELS[p])
+        ax.set_xticks(range(len(evaluated)))
+        ax.set_xticklabels([f"{r.label}\nseed {e.get('best_seed')}, step {e.get('best_step')}" for r, e in evaluated],
+                           fontsize=7)
+        ax.set(ylabel="evaluation return (best seed, mean ± std)",
+               title=f"{TASK_LABELS.get(task, task)}: robustness of the best seed")
+        ax.legend(fontsize=7)
+        ax.grid(axis="y", alpha=0.3)
+        fig.tight_layout()
+        path = out / f"robustness_{task}.png"
+        _save(fig, path, dpi)
+        written.append(path)
+    return written
+
+
+def _save(fig, path: pathlib.Path, dpi: int) -> None:
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _run(argv) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help
+        return int(e.code or 0)
+    if args.band not in BANDS:
+        raise UsageError(f"unknown --band {args.band!r}; valid: {', '.join(BANDS)}")
+    if args.dpi <= 0:
+        raise UsageError(f"--dpi must be positive, got {args.dpi}")
+    runs = []
+    for path in args.paths:
+        if not path.is_dir():
+            raise UsageError(f"no folder {path}")
+        found = find_runs(path)
+        if not found:
+            raise UsageError(f"no run folder (a config.json of experiments/run.py or learning_curve.py) under {path}")
+        runs += [r for r in found if r.path not in {x.path for x in runs}]
+    out = args.out if args.out is not None else (args.paths[0] if len(args.paths) == 1 else pathlib.Path("."))
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    written = learning_curves(runs, out, args.band, args.dpi, "return")
+    written += learning_curves(runs, out, args.band, args.dpi, "contacts")
+    written += robustness(runs, out, args.dpi)
+    for path in written:
+        print(path)
+    if not written:
+        print(f"{PROG}: the runs under {', '.join(map(str, args.paths))} have no evaluations or metrics yet; "
+              "nothing plotted", file=sys.stderr)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line; returns the exit status (0 done, 2 bad input)."""
+    try:
+        return _run(argv)
+    except UsageError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,110 @@
+"""Quickstart: vtjax's public API end to end, in a few minutes on a laptop CPU.
+
+    python experiments/quickstart.py                 # PNGs into a temporary folder
+    python experiments/quickstart.py --out /tmp/qs --steps 3000
+
+1. Make TactileReach with camera, tactile and proprio observations, reset and step it.
+2. Render a camera frame and, after the scripted policy has pressed the palm onto the target
+   feature, the tactile imprint; save both as PNGs.
+3. Train MP-DrQv2 with the tactile gate for a few thousand agent steps on a tiny config
+   (24 px images, 25-step episodes, 2 envs, small networks) with `vtjax.train.make_train`.
+4. Evaluate the trained agent with the deterministic policy and print the results.
+
+The returns of such a short run mean nothing: this shows the calls, not the learning. Most of
+the time is compilation (cached in ~/.cache/vtjax/jax for the next run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+
+import vtjax  # noqa: E402  (import vtjax before jax: it sets the CPU XLA flags)
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+from PIL import Image  # noqa: E402
+
+from vtjax.agents import make_config  # noqa: E402
+from vtjax.envs.scripted import scripted_policy  # noqa: E402
+from vtjax.train import TrainConfig, chunks_needed, make_train  # noqa: E402
+
+
+def save_png(path: pathlib.Path, image: np.ndarray, scale: int = 4) -> None:
+    image = np.asarray(image)
+    image = np.repeat(np.repeat(image, scale, axis=0), scale, axis=1)  # nearest-neighbour upscaling
+    Image.fromarray(image).save(path)
+    print(f"  saved {path} ({image.shape[1]}x{image.shape[0]})")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=pathlib.Path, help="folder for the PNGs (default: a new temporary folder)")
+    p.add_argument("--steps", type=int, default=2000, help="agent steps to train (default: 2000)")
+    args = p.parse_args(argv)
+    out = args.out or pathlib.Path(tempfile.mkdtemp(prefix="vtjax-quickstart-"))
+    out.mkdir(parents=True, exist_ok=True)
+    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "vtjax" / "jax"))
+    jax.config.update("jax_compilation_cache_dir", cache)
+    t0 = time.perf_counter()
+
+    # 1. An environment: pure reset/step functions over an explicit state.
+    env = vtjax.make("tactile_reach", sensors=("camera", "tactile", "proprio"), image_size=24, horizon=100)
+    state = env.reset(jax.random.key(0))
+    print(f"1. env {env.name}: action size {env.action_size}, observations "
+          + ", ".join(f"{k} {v.dtype}{list(v.shape)}" for k, v in state.obs.items()))
+    # The scripted policy (privileged state) presses the palm onto the target feature; one
+    # compiled function does policy + env.step (which auto-resets at the horizon).
+    policy = scripted_policy(env)
+    step = jax.jit(lambda s: env.step(s, policy(s)))
+    state = step(state)
+    print(f"   one scripted step: reward {float(state.reward):.3f}, contact {bool(state.info['contact'])}")
+
+    # 2. Rendering: any camera at any size, and the tactile imprint of the palm pad.
+    print("2. rendering")
+    frame = jax.jit(lambda s: env.render(s, camera="frontview", height=96, width=96)["rgb"])(state)
+    save_png(out / "frontview.png", frame, scale=2)
+    save_png(out / "agentview_24px.png", state.obs["camera"])
+    for _ in range(env.horizon - 2):  # at most one episode
+        state = step(state)
+        if bool(state.info["contact"]):
+            break
+    imprint_mm = np.asarray(env.imprints(state.data, state.info["sys"]))[0] * 1e3
+    print(f"   after {int(state.info['step'])} scripted steps: contact {bool(state.info['contact'])}, deepest imprint "
+          f"{imprint_mm.max():.2f} mm")
+    save_png(out / "tactile_imprint.png", state.obs["tactile"][..., 0])
+    save_png(out / "agentview_at_contact.png", state.obs["camera"])
+
+    # 3. Training: collection, replay and DrQ-v2 updates in one compiled chunk.
+    agent = make_config("mp_drqv2_tac_gate", num_train_steps=args.steps, num_seed_frames=500, batch_size=32,
+                        hidden_dim=64, replay_capacity=5000)
+    cfg = TrainConfig(task="tactile_reach", sensors=("camera", "tactile", "proprio"), agent=agent, num_envs=2,
+                      horizon=25, image_size=24, chunk_steps=250, eval_episodes=4)
+    trainer = make_train(cfg)
+    ts = trainer.init(jax.random.key(1))
+    print(f"3. training {cfg.agent.variant} for {cfg.steps} agent steps ({chunks_needed(cfg)} chunks of "
+          f"{cfg.chunk_steps * cfg.num_envs} steps; the first includes compilation)")
+    for _ in range(chunks_needed(cfg)):
+        t = time.perf_counter()
+        ts, summary = trainer.train_chunk(ts)
+        summary = jax.device_get(summary)
+        print(f"   step {int(ts.step)}: {int(summary['updates'])} updates, {int(summary['train_episodes'])} episodes, "
+              f"mean episode return {float(summary['train_episode_return']):.2f}, critic loss "
+              f"{float(summary['critic_loss']):.4f} ({time.perf_counter() - t:.1f} s)")
+
+    # 4. Evaluation: eval_episodes episodes in parallel with the mean action.
+    result = jax.device_get(trainer.evaluate(ts.agent, jax.random.key(2)))
+    ret = np.asarray(result["return"])
+    print(f"4. evaluation over {ret.size} episodes: return {ret.mean():.2f} ± {ret.std():.2f}, success rate "
+          f"{np.mean(result['success']):.2f}, tactile contact steps per episode {np.mean(result['contacts']):.1f}")
+    print(f"done in {time.perf_counter() - t0:.0f} s; images in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

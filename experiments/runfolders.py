@@ -1,0 +1,277 @@
+"""Reading run folders: the ones `experiments/run.py` writes, and the older results layout.
+
+    runs = find_runs("runs")                 # every run folder under a root (or the root itself)
+    run = runs[0]; run.task, run.variant, run.sensors, run.train_dr, run.column, run.seed_dirs
+    run.evaluation                           # evaluation.json (experiments/evaluate.py) or None
+    run.curves()                             # per seed: eval return/contacts over steps
+
+Two layouts are recognised:
+
+- run.py folders: config.json {"config": TrainConfig fields, "seeds": [...]}, metrics.jsonl /
+  metrics.csv (one row per chunk, eval_return_mean at evaluations), eval.json (the final
+  evaluation), checkpoints/, seed_N/ subfolders when there are several seeds, and
+  evaluation.json once `experiments/evaluate.py` ran.
+- results folders of `experiments/learning_curve.py` (experiments/results/<task>/<variant>):
+  a flat config.json {"task", "agent", "sensors", "steps", "seed", ...}, metrics.csv with
+  eval_return / eval_return_std / eval_contacts columns, and eval.json, a list of every
+  evaluation {"step", "return": [...], "success": [...], "contacts": [...]}.
+
+Table I columns (the paper's, left to right) are named by (sensors, agent variant, train DR);
+`column_of` maps a run to its column key, or None for a combination the table has no column for.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import pathlib
+
+CONFIG_FILE, EVALUATION_FILE, EVAL_FILE = "config.json", "evaluation.json", "eval.json"
+VTP = ("camera", "tactile", "proprio")
+VP = ("camera", "proprio")
+TP = ("tactile", "proprio")
+
+
+@dataclasses.dataclass(frozen=True)
+class Column:
+    key: str
+    label: str  # short, for plots
+    group: str  # the paper's sensor group heading
+    title: str  # the paper's column heading
+    sensors: tuple[str, ...]
+    variant: str  # agent variant of vtjax.agents.config.VARIANTS (mp_drqv2 for the DR columns)
+    train_dr: str | None
+
+
+# The paper's Table I columns, in its order.
+COLUMNS: tuple[Column, ...] = (
+    Column("vp_mp", "Vis-Prop MP", "Visual-Proprio", "MP DrQv2", VP, "mp_drqv2", None),
+    Column("vp_mp_dr_dyn", "Vis-Prop MP DR Dyn", "Visual-Proprio", "MP DrQv2 DR Dyn", VP, "mp_drqv2", "dynamics"),
+    Column("vp_mp_dr_vis", "Vis-Prop MP DR Vis", "Visual-Proprio", "MP DrQv2 DR Vis", VP, "mp_drqv2", "visual"),
+    Column("vtp_mp", "VTP MP", "Visual-Tactile-Proprio", "MP DrQv2", VTP, "mp_drqv2", None),
+    Column("vtp_mp_dr_dyn", "VTP MP DR Dyn", "Visual-Tactile-Proprio", "MP DrQv2 DR Dyn", VTP, "mp_drqv2", "dynamics"),
+    Column("vtp_mp_dr_vis", "VTP MP DR Vis", "Visual-Tactile-Proprio", "MP DrQv2 DR Vis", VTP, "mp_drqv2", "visual"),
+    Column("vtp_sp", "VTP SP", "Visual-Tactile-Proprio", "SP DrQv2", VTP, "sp_drqv2", None),
+    Column("vtp_tac_gate", "VTP Tac Gate", "Visual-Tactile-Proprio", "MP DrQv2 Tac Gate", VTP, "mp_drqv2_tac_gate",
+           None),
+    Column("vtp_no_tac_aug", "VTP w/o Tac Aug", "Visual-Tactile-Proprio", "MP DrQv2 w/o Tac Aug", VTP,
+           "mp_drqv2_no_tac_aug", None),
+    Column("vtp_cam_drop", "VTP Cam Drop", "Visual-Tactile-Proprio", "MP DrQv2 Cam Drop", VTP, "mp_drqv2_cam_drop",
+           None),
+    Column("vtp_drtd3", "VTP DrTD3", "Visual-Tactile-Proprio", "DrTD3", VTP, "drtd3", None),
+    Column("tp_mp", "Tac-Prop MP", "Tactile-Proprio", "MP DrQv2", TP, "mp_drqv2", None),
+)
+COLUMN_BY_KEY = {c.key: c for c in COLUMNS}
+# Variants that are mp_drqv2 trained under a DR (run.py --agent mp_drqv2_dr_dynamics == --dr dynamics).
+_DR_VARIANTS = {"mp_drqv2_dr_dynamics": "dynamics", "mp_drqv2_dr_visual": "visual"}
+
+# Evaluation rows: "training" is all seeds x 5 episodes in the training env; the others the
+# best seed x 10 episodes (SPEC section 5).
+PROTOCOLS = ("same", "dr_dynamics", "dr_visual")
+PROTOCOL_DR = {"same": None, "dr_dynamics": "dynamics", "dr_visual": "visual"}
+PROTOCOL_LABELS = {"training": "Training (all seeds)", "same": "Same", "dr_dynamics": "DR Dynamics",
+                   "dr_visual": "DR Visual"}
+TASK_LABELS = {"tactile_reach": "TactileReach", "door": "Door", "tactile_lift": "TactileLift"}
+
+
+def column_of(sensors, variant: str, train_dr) -> str | None:
+    """The Table I column key of a run, or None."""
+    sensors = tuple(s for s in ("camera", "tactile", "proprio") if s in tuple(sensors))
+    if variant in _DR_VARIANTS:
+        if train_dr not in (None, _DR_VARIANTS[variant]):
+            return None
+        variant, train_dr = "mp_drqv2", _DR_VARIANTS[variant]
+    for c in COLUMNS:
+        if (c.sensors, c.variant, c.train_dr) == (sensors, variant, train_dr):
+            return c.key
+    return None
+
+
+def _read_json(path: pathlib.Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+
+
+def _num(value) -> float | None:
+    if value is None or value == "":
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+@dataclasses.dataclass
+class Curve:
+    """One seed's curves over agent steps (lists of equal length within each pair)."""
+
+    eval_steps: list
+    eval_return: list
+    eval_return_std: list
+    eval_contacts: list
+    train_steps: list  # chunks in which some training episode ended
+    train_contacts: list  # tactile contact steps per training episode (mean over the chunk's episodes)
+    train_return: list
+
+
+@dataclasses.dataclass
+class Run:
+    path: pathlib.Path
+    layout: str  # "run" (run.py) or "results" (learning_curve.py)
+    task: str
+    variant: str
+    sensors: tuple[str, ...]
+    train_dr: str | None
+    steps: int | None
+    seeds: tuple[int, ...]
+    horizon: int | None
+    config: dict
+
+    @property
+    def column(self) -> str | None:
+        return column_of(self.sensors, self.variant, self.train_dr)
+
+    @property
+    def label(self) -> str:
+        c = self.column
+        return COLUMN_BY_KEY[c].label if c else f"{self.variant} ({'+'.join(self.sensors)})"
+
+    @property
+    def seed_dirs(self) -> list[pathlib.Path]:
+        if self.layout == "run" and len(self.seeds) > 1:
+            return [self.path / f"seed_{s}" for s in self.seeds]
+        return [self.path]
+
+    @property
+    def evaluation(self) -> dict | None:
+        data = _read_json(self.path / EVALUATION_FILE)
+        return data if isinstance(data, dict) else None
+
+    def curves(self) -> list[Curve]:
+        """One Curve per seed that has metrics."""
+        return [c for c in (self._curve(d) for d in self.seed_dirs) if c is not None]
+
+    def _curve(self, folder: pathlib.Path) -> Curve | None:
+        rows = _metrics_rows(folder)
+        if not rows:
+            return None
+        ret_key = "eval_return_mean" if any("eval_return_mean" in r for r in rows) else "eval_return"
+        con_key = "eval_contacts_mean" if any("eval_contacts_mean" in r for r in rows) else "eval_contacts"
+        c = Curve([], [], [], [], [], [], [])
+        for r in rows:
+            step = _num(r.get("step"))
+            if step is None:
+                continue
+            ret = _num(r.get(ret_key))
+            if ret is not None:
+                c.eval_steps.append(step)
+                c.eval_return.append(ret)
+                c.eval_return_std.append(_num(r.get("eval_return_std")) or 0.0)
+                c.eval_contacts.append(_num(r.get(con_key)))
+            episodes = _num(r.get("train_episodes"))
+            contacts = _num(r.get("train_episode_contacts"))
+            if episodes and contacts is not None:
+                c.train_steps.append(step)
+                c.train_contacts.append(contacts)
+                c.train_return.append(_num(r.get("train_episode_return")))
+        if self.layout == "results" and not c.eval_steps:
+            c = self._curve_from_eval_list(folder, c)
+        return c
+
+    def _curve_from_eval_list(self, folder: pathlib.Path, c: Curve) -> Curve:
+        evals = _read_json(folder / EVAL_FILE)
+        if isinstance(evals, list):
+            for e in evals:
+                if isinstance(e, dict) and "step" in e and e.get("return"):
+                    ret = [float(x) for x in e["return"]]
+                    c.eval_steps.append(float(e["step"]))
+                    c.eval_return.append(sum(ret) / len(ret))
+                    mean = sum(ret) / len(ret)
+                    c.eval_return_std.append(math.sqrt(sum((x - mean) ** 2 for x in ret) / len(ret)))
+                    con = e.get("contacts") or []
+                    c.eval_contacts.append(sum(con) / len(con) if con else None)
+        return c
+
+    def final_evaluations(self) -> list[dict]:
+        """Per seed, the last evaluation as {"step", "return": [...], "success": [...], "contacts": [...]}."""
+        out = []
+        for d in self.seed_dirs:
+            data = _read_json(d / EVAL_FILE)
+            if self.layout == "results" and isinstance(data, list) and data:
+                out.append(data[-1])
+            elif isinstance(data, dict) and isinstance(data.get("per_episode"), dict):
+                out.append({"step": data.get("step"), **data["per_episode"]})
+        return out
+
+
+def _metrics_rows(folder: pathlib.Path) -> list[dict]:
+    jsonl = folder / "metrics.jsonl"
+    if jsonl.is_file():
+        rows = []
+        for line in jsonl.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(row, dict):
+                rows.append(row)
+        return rows
+    path = folder / "metrics.csv"
+    if path.is_file():
+        with path.open(newline="") as f:
+            return list(csv.DictReader(f))
+    return []
+
+
+def read_run(path: str | pathlib.Path) -> Run | None:
+    """The run in `path` (either layout), or None if its config.json is not a run's."""
+    path = pathlib.Path(path)
+    data = _read_json(path / CONFIG_FILE)
+    if not isinstance(data, dict):
+        return None
+    if isinstance(data.get("config"), dict):
+        cfg = data["config"]
+        agent = cfg.get("agent") if isinstance(cfg.get("agent"), dict) else {}
+        variant = agent.get("variant", "mp_drqv2")
+        seeds = tuple(int(s) for s in data.get("seeds") or [cfg.get("seed", 0)])
+        return Run(path=path, layout="run", task=cfg.get("task", "tactile_reach"), variant=variant,
+                   sensors=tuple(cfg.get("sensors") or VTP), train_dr=agent.get("train_dr"),
+                   steps=agent.get("num_train_steps"), seeds=seeds, horizon=cfg.get("horizon"), config=data)
+    if isinstance(data.get("task"), str) and isinstance(data.get("agent"), str):
+        sensors = data.get("sensors", ",".join(VTP))
+        sensors = tuple(s for s in (sensors.replace("+", ",").split(",") if isinstance(sensors, str) else sensors)
+                        if s)
+        variant = data["agent"]
+        train_dr = data.get("dr", _DR_VARIANTS.get(variant))
+        return Run(path=path, layout="results", task=data["task"], variant=variant, sensors=sensors,
+                   train_dr=None if train_dr in (None, "none") else train_dr, steps=data.get("steps"),
+                   seeds=(int(data.get("seed", 0)),), horizon=data.get("horizon"), config=data)
+    return None
+
+
+def find_runs(root: str | pathlib.Path) -> list[Run]:
+    """Every run folder at or under `root`, sorted by path; a run's own subfolders (seed_N,
+    checkpoints) are not searched."""
+    root = pathlib.Path(root)
+    found = []
+
+    def walk(folder: pathlib.Path):
+        run = read_run(folder)
+        if run is not None:
+            found.append(run)
+            return
+        try:
+            children = sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith("."))
+        except OSError:
+            return
+        for child in children:
+            walk(child)
+
+    if root.is_dir():
+        walk(root)
+    return found

@@ -1,0 +1,181 @@
+"""Evaluation episodes as GIFs: the camera view beside the tactile imprint(s), scaled up.
+
+    frames = rollout_frames(agent, env, reset_keys)        # deterministic policy, one compiled scan
+    paths = write_gifs(frames, "runs/x/videos", prefix="same_seed0")
+
+`rollout_frames` plays the agent's mean action, as `vtjax.train.evaluate` does, from the
+reset keys it is given: with `jax.random.split(key, episodes)[:n]` of an evaluation's key,
+the GIFs show the first n episodes of that evaluation. Each GIF frame holds the camera
+image (what the agent sees, or a render at `camera_size`) and one imprint per tactile pad
+(inferno colour map: black = no contact, yellow = the full 4 mm membrane), every image
+scaled up with nearest-neighbour pixels, under a caption with the step, the return so far
+and the contact flag. Used by `experiments/evaluate.py --videos N`.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+
+import vtjax  # noqa: E402,F401  (sets CPU XLA flags before jax starts)
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from vtjax import render  # noqa: E402
+from vtjax.agents import drqv2, frame_stack  # noqa: E402
+from vtjax.envs import panda  # noqa: E402
+from vtjax.train import env_frame  # noqa: E402
+
+TARGET_HEIGHT = 192  # pixels of each image in the GIF, at least (integer upscaling)
+CAPTION_H = 14
+GAP = 4
+
+
+def _views(env, state, camera_size: int | None) -> tuple[jax.Array, jax.Array]:
+    """(camera uint8[N, H, W, 3], tactile uint8[N, R, R, pads]) of a batch of states."""
+    size = camera_size or env.image_size
+    if "camera" in state.obs and size == env.image_size:
+        cam = state.obs["camera"]
+    else:
+        cam = jax.vmap(lambda s: env.render(s, camera=env.camera_id, height=size, width=size)["rgb"])(state)
+    if "tactile" in state.obs:
+        tac = state.obs["tactile"]
+    else:
+        tac = jax.vmap(lambda s: jnp.moveaxis(render.to_uint8(env.imprints(s.data, s.info["sys"]), panda.MEMBRANE_H),
+                                              0, -1))(state)
+    return cam, tac
+
+
+def _rollout(agent, env, reset_keys, camera_size):
+    state = jax.vmap(env.reset)(reset_keys)
+    frames = frame_stack.init(env_frame(state.obs, state.info["contact"]), agent.config.frame_stack)
+    key = jax.random.key(0)  # unused by the mean action
+
+    def body(carry, _):
+        state, frames = carry
+        action = drqv2.act(agent, frame_stack.stack_frames(frames), 0, key, eval_mode=True)
+        state = jax.vmap(env.advance)(state, action)
+        frames = frame_stack.push(frames, env_frame(state.obs, state.info["contact"]), state.done)
+        cam, tac = _views(env, state, camera_size)
+        out = {"camera": cam, "tactile": tac, "reward": state.reward, "contact": state.info["contact"]}
+        return (state, frames), out
+
+    cam0, tac0 = _views(env, state, camera_size)
+    (state, _), steps = jax.lax.scan(body, (state, frames), None, length=env.horizon)
+    first = {"camera": cam0, "tactile": tac0, "reward": jnp.zeros_like(state.reward),
+             "contact": jnp.zeros_like(state.info["contact"])}
+    # [T + 1, N, ...] -> [N, T + 1, ...]
+    seq = jax.tree.map(lambda a, b: jnp.swapaxes(jnp.concatenate([a[None], b]), 0, 1), first, steps)
+    return {**seq, "return": state.metrics["return"], "success": state.metrics["success_any"],
+            "contacts": state.metrics["contacts"]}
+
+
+_COMPILED: dict = {}
+
+
+def rollout_frames(agent, env, reset_keys: jax.Array, camera_size: int | None = None) -> dict:
+    """Full episodes of `env` from `reset_keys` (one per episode) with the deterministic policy.
+
+    Returns numpy arrays, episodes first: "camera" uint8[N, T+1, H, W, 3] and "tactile"
+    uint8[N, T+1, R, R, pads] (the reset frame, then one per control step), "reward" and
+    "contact" [N, T+1], and the episode totals "return", "success", "contacts" [N] (as
+    `vtjax.train.evaluate` reports them). `camera_size` renders the camera at that side
+    instead of the agent's image size.
+    """
+    fn = _COMPILED.get((id(env), camera_size))
+    if fn is None:
+        fn = _COMPILED[(id(env), camera_size)] = jax.jit(lambda a, k: _rollout(a, env, k, camera_size))
+    return jax.device_get(fn(agent, reset_keys))
+
+
+_INFERNO: np.ndarray | None = None
+
+
+def _colour_map() -> np.ndarray:
+    """uint8[256, 3]: matplotlib's inferno, or grey levels without matplotlib."""
+    global _INFERNO
+    if _INFERNO is None:
+        try:
+            from matplotlib import colormaps
+
+            _INFERNO = (colormaps["inferno"](np.arange(256))[:, :3] * 255).round().astype(np.uint8)
+        except ImportError:
+            _INFERNO = np.repeat(np.arange(256, dtype=np.uint8)[:, None], 3, axis=1)
+    return _INFERNO
+
+
+def _upscale(img: np.ndarray, height: int) -> np.ndarray:
+    k = max(1, -(-height // img.shape[0]))  # ceil: at least `height` pixels
+    return np.repeat(np.repeat(img, k, axis=0), k, axis=1)
+
+
+def compose_frame(camera: np.ndarray, tactile: np.ndarray, height: int = TARGET_HEIGHT) -> np.ndarray:
+    """uint8[H', W', 3]: camera (upscaled) | one colour-mapped imprint per pad, on a grey strip."""
+    panels = [_upscale(np.asarray(camera, np.uint8), height)]
+    lut = _colour_map()
+    for pad in range(tactile.shape[-1]):
+        panels.append(_upscale(lut[np.asarray(tactile[..., pad], np.uint8)], height))
+    h = max(p.shape[0] for p in panels)
+    w = sum(p.shape[1] for p in panels) + GAP * (len(panels) + 1)
+    out = np.full((h + GAP * 2, w, 3), 60, np.uint8)
+    x = GAP
+    for p in panels:
+        out[GAP:GAP + p.shape[0], x:x + p.shape[1]] = p
+        x += p.shape[1] + GAP
+    return out
+
+
+def write_gif(path: str | pathlib.Path, camera: np.ndarray, tactile: np.ndarray, reward: np.ndarray | None = None,
+              contact: np.ndarray | None = None, fps: float = 20.0, every: int = 1,
+              height: int = TARGET_HEIGHT, title: str = "") -> pathlib.Path:
+    """One episode's frames (camera [T, H, W, 3], tactile [T, R, R, pads]) as a looping GIF.
+
+    `every` keeps every k-th frame (played at fps / k, so the GIF stays in real time at the
+    env's 20 Hz with the default fps). Captions show `title`, the step, the return so far
+    (from `reward`) and the contact flag. The file is written atomically.
+    """
+    from PIL import Image, ImageDraw
+
+    if every < 1:
+        raise ValueError(f"every must be a positive integer, got {every!r}")
+    camera, tactile = np.asarray(camera), np.asarray(tactile)
+    if camera.shape[0] != tactile.shape[0] or camera.ndim != 4 or tactile.ndim != 4:
+        raise ValueError(f"expected camera [T, H, W, 3] and tactile [T, R, R, pads] of the same T, got "
+                         f"{camera.shape} and {tactile.shape}")
+    returns = np.cumsum(np.asarray(reward, np.float64)) if reward is not None else None
+    images = []
+    for t in range(0, camera.shape[0], every):
+        body = compose_frame(camera[t], tactile[t], height)
+        frame = np.full((body.shape[0] + CAPTION_H, body.shape[1], 3), 20, np.uint8)
+        frame[CAPTION_H:] = body
+        img = Image.fromarray(frame)
+        text = f"{title}  t={t}" if title else f"t={t}"
+        if returns is not None:
+            text += f"  return {returns[t]:.2f}"
+        if contact is not None and bool(np.asarray(contact)[t]):
+            text += "  contact"
+        ImageDraw.Draw(img).text((GAP, 2), text, fill=(235, 235, 235))
+        images.append(img.convert("P", palette=Image.Palette.ADAPTIVE, colors=255))
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], loop=0,
+                   duration=max(20, int(round(1000.0 * every / fps))))
+    tmp.replace(path)
+    return path
+
+
+def write_gifs(frames: dict, folder: str | pathlib.Path, prefix: str = "episode", **kwargs) -> list[pathlib.Path]:
+    """Every episode of `rollout_frames`' output as `folder/<prefix>_ep<i>.gif`; the paths."""
+    paths = []
+    for i in range(np.asarray(frames["camera"]).shape[0]):
+        title = f"{prefix} ep{i}"
+        paths.append(write_gif(pathlib.Path(folder) / f"{prefix}_ep{i}.gif", frames["camera"][i], frames["tactile"][i],
+                               reward=frames["reward"][i], contact=frames["contact"][i], title=title, **kwargs))
+    return paths
+
+
+__all__ = ["compose_frame", "rollout_frames", "write_gif", "write_gifs"]

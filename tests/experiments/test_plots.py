@@ -1,0 +1,75 @@
+"""experiments/plots.py: learning curves, tactile contacts and robustness bars as PNG, from
+run.py folders and from learning_curve.py's results layout; bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+from PIL import Image
+
+from .conftest import ROOT, assert_usage_error, call, load_script, snapshot
+
+plots = load_script("plots")
+
+
+def _png(path):
+    with Image.open(path) as img:
+        assert img.format == "PNG" and img.size[0] > 300 and img.size[1] > 200
+        pixels = np.asarray(img.convert("L"))
+    assert pixels.std() > 5  # something is drawn
+    return pixels
+
+
+def test_plots_of_an_evaluated_run(evaluated_run, tmp_path):
+    folder = evaluated_run[0]
+    before = snapshot(folder)
+    rc, out, err = call(plots.main, [folder.parent, "--out", tmp_path / "fig"])
+    assert rc == 0, err
+    names = sorted(p.name for p in (tmp_path / "fig").iterdir())
+    assert names == ["contacts_tactile_reach.png", "learning_curves_tactile_reach.png", "robustness_tactile_reach.png"]
+    for name in names:
+        _png(tmp_path / "fig" / name)
+    assert sorted(out.split()) == sorted(str(tmp_path / "fig" / n) for n in names)
+    assert snapshot(folder) == before
+
+
+def test_curves_average_seeds_on_shared_steps(finished_run):
+    (run,) = plots.find_runs(finished_run)
+    curves = run.curves()
+    assert len(curves) == 2 and all(c.eval_steps == [20.0, 40.0] for c in curves)
+    x, mean, lo, hi = plots._aggregate([c.eval_steps for c in curves], [c.eval_return for c in curves], "minmax")
+    stacked = np.array([c.eval_return for c in curves])
+    assert list(x) == [20.0, 40.0] and np.allclose(mean, stacked.mean(0))
+    assert np.allclose(lo, stacked.min(0)) and np.allclose(hi, stacked.max(0))
+    _, mean, lo, hi = plots._aggregate([c.eval_steps for c in curves], [c.eval_return for c in curves], "std")
+    assert np.allclose(hi - mean, stacked.std(0)) and np.allclose(mean - lo, stacked.std(0))
+    # one seed: the band is that seed's spread over its evaluation episodes
+    c = curves[0]
+    _, mean, lo, hi = plots._aggregate([c.eval_steps], [c.eval_return], "minmax", [c.eval_return_std])
+    assert np.allclose(hi - mean, c.eval_return_std) and np.allclose(mean, c.eval_return)
+    assert all(c.train_steps and all(v >= 0 for v in c.train_contacts) for c in curves)
+
+
+def test_plots_of_the_results_layout(tmp_path):
+    results = ROOT / "experiments" / "results" / "tactile_reach"
+    before = snapshot(results)
+    rc, out, err = call(plots.main, [results, "--out", tmp_path])
+    assert rc == 0, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["contacts_tactile_reach.png",
+                                                          "learning_curves_tactile_reach.png"]
+    for p in tmp_path.iterdir():
+        _png(p)
+    assert snapshot(results) == before
+    runs = plots.find_runs(results)
+    assert sorted(r.column for r in runs) == ["vtp_mp", "vtp_tac_gate"]
+    assert all(len(r.curves()[0].eval_steps) == 11 for r in runs)
+
+
+def test_bad_input_is_refused_and_writes_nothing(evaluated_run, tmp_path):
+    root = evaluated_run[0].parent
+    out = tmp_path / "out"
+    assert_usage_error(plots.main, [tmp_path / "absent", "--out", out], "plots.py", "no folder")
+    (tmp_path / "empty").mkdir()
+    assert_usage_error(plots.main, [tmp_path / "empty", "--out", out], "plots.py", "no run folder")
+    assert_usage_error(plots.main, [root, "--band", "wide", "--out", out], "plots.py", "'wide'", "minmax, std",
+                       folder=root)
+    assert not out.exists()
