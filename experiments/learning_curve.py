@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 
 from vtjax.agents import make_config  # noqa: E402
 from vtjax.agents.config import VARIANTS  # noqa: E402
-from vtjax.train import TrainConfig, make_train  # noqa: E402
+from vtjax.train import TrainConfig, evaluate, make_train  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -39,9 +39,12 @@ def main(argv=None) -> int:
     p.add_argument("--eval-episodes", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=pathlib.Path, required=True)
+    p.add_argument("--protocol-episodes", type=int, default=10,
+                   help="after training, episodes of the final agent under each evaluation protocol "
+                        "(Same, DR Dynamics, DR Visual), written to protocol.json; 0 skips (default: 10)")
     args = p.parse_args(argv)
-    if args.steps <= 0 or args.num_envs <= 0:
-        p.error("--steps and --num-envs must be positive")
+    if args.steps <= 0 or args.num_envs <= 0 or args.protocol_episodes < 0:
+        p.error("--steps and --num-envs must be positive, --protocol-episodes not negative")
     if args.out.exists() and any(args.out.iterdir()):
         p.error(f"{args.out} exists and is not empty; choose another --out")
     args.out.mkdir(parents=True, exist_ok=True)
@@ -89,7 +92,29 @@ def main(argv=None) -> int:
             print(f"step {step:>7} | {row['env_steps_per_s']:7.0f} steps/s | {row['updates_per_s']:6.0f} upd/s | "
                   f"train ret {summary['train_episode_return']:7.2f} | eval {row.get('eval_return', float('nan')):7.2f}",
                   flush=True)
+    if args.protocol_episodes:
+        protocol = evaluate_protocols(trainer, ts.agent, jax.random.fold_in(key, 10**9), args.protocol_episodes)
+        protocol.update(step=int(ts.step), seed=args.seed, wall_s=round(time.perf_counter() - t_start, 1))
+        (args.out / "protocol.json").write_text(json.dumps(protocol, indent=1))
+        print("protocol: " + ", ".join(f"{k} {v['mean']:.1f} +- {v['std']:.1f}" for k, v in protocol.items()
+                                       if isinstance(v, dict)), flush=True)
     return 0
+
+
+PROTOCOLS = {"same": None, "dr_dynamics": "dynamics", "dr_visual": "visual"}
+
+
+def evaluate_protocols(trainer, agent, key, episodes: int) -> dict:
+    """The final agent under Same, DR Dynamics and DR Visual: per-episode arrays and mean/std."""
+    out = {}
+    for name, dr in PROTOCOLS.items():
+        env = trainer.env.with_dr(dr)
+        run = jax.jit(lambda a, k, env=env: evaluate(a, env, k, episodes))
+        r = jax.device_get(run(agent, key))
+        out[name] = {"mean": float(np.mean(r["return"])), "std": float(np.std(r["return"])),
+                     "success_rate": float(np.mean(r["success"])), "contacts_mean": float(np.mean(r["contacts"])),
+                     "episodes": episodes, **{k: np.asarray(v).tolist() for k, v in r.items()}}
+    return out
 
 
 if __name__ == "__main__":
