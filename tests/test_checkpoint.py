@@ -239,3 +239,79 @@ def test_empty_leaves_round_trip(tmp_path):
     # All committed alike, as a mix would lower train_chunk to another program than a fresh state.
     assert {x.committed for x in jax.tree.leaves(restored) if x.size} == {True}
     assert restored["act"].committed and restored["flags"].committed and restored["keys"].committed
+
+
+# ---------------------------------------------------------------------- crash safety and integrity
+
+def _data_files(step_dir: pathlib.Path) -> list[pathlib.Path]:
+    return sorted(f for f in step_dir.rglob("*") if f.is_file() and f.parent.name == "d")
+
+
+def test_a_changed_array_byte_is_caught_by_its_checksum(tmp_path, monkeypatch):
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(1, make_state(step=1))
+        meta = c.read_meta()
+    assert set(meta["checksums"]) == {"agent", "state"} and "buffer/img" in meta["checksums"]["state"]
+    # Whatever orbax's own checks let through (here: restored bytes that differ from the saved
+    # ones), the CRC-32 in the metadata catches.
+    real = ckpt._checksums
+    monkeypatch.setattr(ckpt, "_checksums",
+                        lambda tree: {k: v ^ (k == "params/w") for k, v in real(tree).items()})
+    with ckpt.Checkpoints(tmp_path) as c:
+        with pytest.raises(ckpt.CheckpointError, match=r"checksum mismatch in leaf params/w"):
+            c.restore(jax.eval_shape(make_state))
+
+
+def test_flipped_bytes_on_disk_are_never_restored_silently(tmp_path):
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(1, make_state(step=1))
+    for f in _data_files(tmp_path / "1"):
+        data = bytearray(f.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        f.write_bytes(bytes(data))
+    with ckpt.Checkpoints(tmp_path) as c:
+        with pytest.raises(ckpt.CheckpointError, match="step 1"):
+            c.restore(jax.eval_shape(make_state))
+
+
+def test_only_a_writer_deletes_the_leftovers_of_a_save_cut_short(tmp_path):
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(1, make_state(step=1))
+    shutil.copytree(tmp_path / "1", tmp_path / "2.orbax-checkpoint-tmp")
+    with ckpt.Checkpoints(tmp_path, create=False) as c:  # a reader (a resume's checks) leaves it
+        assert c.steps() == [1]
+    assert (tmp_path / "2.orbax-checkpoint-tmp").exists()
+    with ckpt.Checkpoints(tmp_path, cleanup_tmp=True) as c:
+        c.save(2, make_state(step=2))  # the same step again, after the crash
+        assert c.steps() == [1, 2]
+        restored, _ = c.restore(jax.eval_shape(make_state))
+    assert int(restored.step) == 2 and not (tmp_path / "2.orbax-checkpoint-tmp").exists()
+
+
+def test_check_reads_metadata_only_and_catches_garbage(tmp_path):
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(1, make_state(step=1))
+        c.save(2, make_state(step=2))
+    (tmp_path / "2" / "state" / "_METADATA").write_bytes(b"\x00garbage")
+    with ckpt.Checkpoints(tmp_path, create=False) as c:  # a fresh manager, as a resume has
+        assert c.check(1)["step"] == 1
+        with pytest.raises(ckpt.CheckpointError, match="step 2.*fall back to step 1"):
+            c.check()
+
+
+def test_read_arrays_needs_no_template(tmp_path):
+    state = make_state(seed=2, step=3)
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(3, state)
+    with ckpt.Checkpoints(tmp_path, create=False) as c:
+        arrays = c.read_arrays()
+    assert arrays["meta"]["step"] == 3
+    np.testing.assert_array_equal(arrays["agent"]["params"]["w"], np.asarray(state.agent.params["w"]))
+    np.testing.assert_array_equal(arrays["state"]["buffer"]["keys"], jax.random.key_data(state.buffer["keys"]))
+    assert arrays["state"]["step"] == 3
+
+
+def test_read_run_config_refuses_json_nested_too_deeply(tmp_path):
+    (tmp_path / "config.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ckpt.CheckpointError, match="RecursionError"):
+        ckpt.read_run_config(tmp_path)

@@ -6,9 +6,16 @@
     ts, meta = ckpts.restore(template)                 # the newest complete step
     loaded = load_agent(run_dir)                       # config, trainer, agent, step
 
-Atomicity is orbax's commit protocol: a step is written under a temporary name and renamed
-into place once every item is on disk, so a step that a crash cut short is never listed, and
-never restored. Only the newest `keep` steps stay on disk.
+Atomicity is orbax's commit protocol: a step is written under a temporary name
+(``<step>.orbax-checkpoint-tmp``) and renamed into place once every item is on disk, so a step
+that a crash cut short is never listed, and never restored; a writer (``cleanup_tmp=True``)
+deletes such leftovers when it opens the folder. Old steps are deleted only after the new one
+is committed, so a crash at any moment leaves the newest complete step readable. Only the
+newest `keep` steps stay on disk.
+
+Every array's CRC-32 goes into the step's metadata and is checked on restore, so a checkpoint
+whose files were damaged after the commit (a truncated copy, a bad disk) raises
+`CheckpointError` instead of resuming from wrong numbers.
 
 A step holds three items: ``agent`` (the AgentState: small, what evaluation needs),
 ``state`` (everything else of the TrainState: replay, env states, frame stacks, key, step)
@@ -27,6 +34,7 @@ import math
 import pathlib
 import types
 import typing
+import zlib
 from typing import Any, NamedTuple
 
 import jax
@@ -72,6 +80,38 @@ def _keys_to_data(tree):
     return jax.tree_util.tree_map_with_path(convert, tree), impls
 
 
+def _leaf_name(path) -> str:
+    """A leaf's path as "buffer/frames/camera", the same for a dataclass and for the nested
+    dicts that orbax restores without a template."""
+    parts = []
+    for k in path:
+        for attr in ("name", "key", "idx"):
+            if hasattr(k, attr):
+                parts.append(str(getattr(k, attr)))
+                break
+        else:
+            parts.append(str(k))
+    return "/".join(parts)
+
+
+def _checksums(tree) -> dict:
+    """{leaf name: CRC-32 of the leaf's bytes} of a tree of arrays (keys already as key_data)."""
+    def crc(x) -> int:
+        return zlib.crc32(np.ascontiguousarray(np.asarray(x)).view(np.uint8).reshape(-1))
+
+    return {_leaf_name(path): crc(x) for path, x in jax.tree_util.tree_leaves_with_path(tree)}
+
+
+def _verify(restored, expected: dict) -> None:
+    """ValueError naming the first leaf whose restored bytes do not match the saved CRC-32."""
+    got = _checksums(restored)
+    for name, crc in expected.items():
+        if name not in got:
+            raise ValueError(f"leaf {name} was saved but is not in the restored tree")
+        if got[name] != crc:
+            raise ValueError(f"checksum mismatch in leaf {name}: the saved bytes changed after the commit")
+
+
 def _abstract(tree):
     """ShapeDtypeStructs of `tree` (arrays or abstract values), key leaves as their key_data."""
     def leaf(x):
@@ -94,15 +134,21 @@ def _split(state):
 class Checkpoints:
     """The checkpoints of one run: numbered steps under `directory`, the newest `keep` kept."""
 
-    def __init__(self, directory: str | pathlib.Path, keep: int = 3, create: bool = True):
+    def __init__(self, directory: str | pathlib.Path, keep: int = 3, create: bool = True, cleanup_tmp: bool = False):
+        """`cleanup_tmp`: delete temporary folders of saves a crash cut short (for the writer of a
+        run; readers leave the folder as it is)."""
         if isinstance(keep, bool) or not isinstance(keep, int) or keep < 1:
             raise ValueError(f"keep must be a positive integer, got {keep!r}")
         self.directory = pathlib.Path(directory).absolute()
         if not create and not self.directory.is_dir():
             raise CheckpointError(f"no checkpoint folder {self.directory}")
-        options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=create, enable_async_checkpointing=False)
+        options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=create, enable_async_checkpointing=False,
+                                               cleanup_tmp_directories=cleanup_tmp)
         try:
-            self._manager = ocp.CheckpointManager(self.directory, options=options)
+            # Handlers named up front, so item metadata can be read before any save or restore.
+            handlers = {"state": ocp.StandardCheckpointHandler(), "agent": ocp.StandardCheckpointHandler(),
+                        "meta": ocp.JsonCheckpointHandler()}
+            self._manager = ocp.CheckpointManager(self.directory, options=options, item_handlers=handlers)
         except Exception as e:  # orbax raises several types for unreadable folders
             raise CheckpointError(f"cannot open checkpoint folder {self.directory}: {type(e).__name__}: {e}") from e
 
@@ -131,7 +177,11 @@ class Checkpoints:
         agent, rest = _split(state)
         agent, agent_keys = _keys_to_data(agent)
         rest, rest_keys = _keys_to_data(rest)
-        meta = {**(meta or {}), "step": step, "key_impls": {"agent": agent_keys, "state": rest_keys}}
+        sums = {"state": _checksums(rest)}
+        if agent is not None:
+            sums["agent"] = _checksums(agent)
+        meta = {**(meta or {}), "step": step, "key_impls": {"agent": agent_keys, "state": rest_keys},
+                "checksums": sums}
         json.dumps(meta)  # fail here, before anything is written, if meta is not JSON
         items = {"state": ocp.args.StandardSave(rest), "meta": ocp.args.JsonSave(meta)}
         if agent is not None:
@@ -168,6 +218,48 @@ class Checkpoints:
             raise self._unreadable(step, ValueError(f"bad metadata {meta!r}"))
         return meta
 
+    def check(self, step: int | None = None) -> dict:
+        """Cheap integrity check of `step` (default: the newest) before anything is built: its
+        metadata and the array metadata of each item parse. Returns the metadata; raises
+        CheckpointError. (Array bytes are checked against their CRC-32 on restore.)"""
+        step = self._step(step)
+        meta = self.read_meta(step)
+        try:
+            items = self._manager.item_metadata(step)
+            for name in ("state", *(("agent",) if "agent" in meta.get("checksums", {}) else ())):
+                tree = items[name]
+                if tree is None:
+                    raise ValueError(f"item {name!r} has no metadata")
+                leaves = jax.tree.leaves(getattr(tree, "tree", tree))
+                expected = meta.get("checksums", {}).get(name)
+                if expected is not None and len(leaves) != len(expected):
+                    raise ValueError(f"item {name!r} lists {len(leaves)} arrays, its checksums {len(expected)}")
+        except CheckpointError:
+            raise
+        except Exception as e:
+            raise self._unreadable(step, e) from e
+        return meta
+
+    def read_arrays(self, step: int | None = None) -> dict:
+        """{"agent", "state": nested dicts of numpy arrays, "meta"} of `step`, without a template
+        (no trainer needed): PRNG keys as their key_data, empty leaves as one element. For
+        inspecting and comparing checkpoints; CRC-32s are checked."""
+        step = self._step(step)
+        meta = self.read_meta(step)
+        names = ["state", *(("agent",) if "agent" in meta.get("checksums", {"agent": 1}) else ())]
+        try:
+            present = self._manager.item_metadata(step)
+            names = [n for n in names if present.get(n) is not None]
+            restored = self._manager.restore(step, args=ocp.args.Composite(
+                **{n: ocp.args.StandardRestore() for n in names}))
+            out = {n: jax.tree.map(np.asarray, restored[n]) for n in names}
+            for n in names:
+                if n in meta.get("checksums", {}):
+                    _verify(out[n], meta["checksums"][n])
+        except Exception as e:
+            raise self._unreadable(step, e) from e
+        return {**out, "meta": meta}
+
     def restore(self, template, step: int | None = None) -> tuple[Any, dict]:
         """(state, meta) of `step` (default: the newest complete one), shaped like `template`.
 
@@ -194,6 +286,8 @@ class Checkpoints:
             restored = self._manager.restore(step, args=ocp.args.Composite(**args))
             out = {}
             for name, template in templates.items():
+                if name in meta.get("checksums", {}):  # steps saved before checksums were added have none
+                    _verify(restored[name], meta["checksums"][name])
                 out[name] = _wrap_keys(restored[name], template, meta["key_impls"].get(name, {}))
                 _check_like(out[name], template)
         except Exception as e:
@@ -382,8 +476,8 @@ def read_run_config(run_dir: str | pathlib.Path) -> dict:
         data = json.loads(path.read_text())
     except FileNotFoundError:
         raise CheckpointError(f"{pathlib.Path(run_dir)} is not a run folder: no {CONFIG_FILE}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise CheckpointError(f"cannot read {path}: {e}") from None
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as e:  # JSONDecodeError is a ValueError
+        raise CheckpointError(f"cannot read {path}: {type(e).__name__}: {e}") from None
     if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
         raise CheckpointError(f"{path} has no \"config\" object; is it a vtjax run folder?")
     return data

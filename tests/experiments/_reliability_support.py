@@ -1,0 +1,136 @@
+"""Shared by test_reliability.py and test_fuzz.py: the CLI module, a stand-in trainer with
+fault hooks, and folder snapshots. Loaded by path (not collected: no test_ prefix)."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import importlib.util
+import json
+import os
+import pathlib
+import sys
+
+import jax
+import jax.numpy as jnp
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / "experiments" / "run.py"
+
+
+def load_cli():
+    """experiments/run.py as a module (the same object for every test file that loads it)."""
+    name = "vtjax_run_cli"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def snapshot(folder: pathlib.Path) -> dict:
+    """{relative path: sha1} of every file under `folder` (folders as None)."""
+    folder = pathlib.Path(folder)
+    if not folder.exists():
+        return {}
+    if folder.is_file():
+        return {".": hashlib.sha1(folder.read_bytes()).hexdigest()}
+    return {str(p.relative_to(folder)): hashlib.sha1(p.read_bytes()).hexdigest() if p.is_file() else None
+            for p in sorted(folder.rglob("*"))}
+
+
+def rows(folder: pathlib.Path) -> tuple[list[dict], list[dict]]:
+    """(metrics.jsonl rows, metrics.csv rows) of a run folder."""
+    folder = pathlib.Path(folder)
+    jsonl = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
+    with (folder / "metrics.csv").open(newline="") as f:
+        csv_rows = list(csv.DictReader(f))
+    return jsonl, csv_rows
+
+
+TIMING = ("time", "wall_s", "chunk_s", "env_steps_per_s", "updates_per_s", "compile_s", "eval_s")
+
+
+def untimed(row: dict) -> dict:
+    """A metrics row without its timing columns (those differ between runs by nature)."""
+    return {k: v for k, v in row.items() if k not in TIMING}
+
+
+# ---------------------------------------------------------------------- stand-in trainer
+
+@dataclasses.dataclass(frozen=True)
+class FakeTrainer:
+    config: object
+    init: object
+    train_chunk: object
+    evaluate: object
+    iterations_per_chunk: int
+
+
+# The stand-in's parameter count differs per task, so a checkpoint of another task's run does
+# not fit (as a real TrainState of another task does not).
+TASK_SIZES = {"tactile_reach": 2, "door": 3, "tactile_lift": 4}
+
+# Fault hooks, read by the stand-in's train_chunk after each chunk (host side): agent step ->
+# what to do. Tests set them and clear them (FAULTS.clear()).
+FAULTS: dict = {}
+
+
+def fake_make_train(cfg):
+    """make_train's interface (check_config included) over a few numbers, so the host loop runs
+    in milliseconds. Deterministic: a resume continues the same trajectory."""
+    from flax import struct
+
+    from vtjax.train import check_config
+
+    check_config(cfg)
+
+    @struct.dataclass
+    class TS:
+        agent: dict
+        key: jax.Array
+        step: jax.Array
+
+    n = cfg.chunk_steps * cfg.num_envs
+    size = TASK_SIZES[cfg.task]
+
+    def init(key):
+        return TS(agent={"w": jnp.zeros(size), "b": jnp.ones(())}, key=key, step=jnp.zeros((), jnp.int32))
+
+    @jax.jit
+    def core(ts):
+        key, sub = jax.random.split(ts.key)
+        w = ts.agent["w"] + jax.random.uniform(sub, (size,))
+        ts = ts.replace(agent={"w": w, "b": ts.agent["b"]}, key=key, step=ts.step + n)
+        return ts, {"updates": jnp.float32(n / 2), "critic_loss": w[0], "actor_loss": -w[1],
+                    "train_episodes": jnp.float32(1.0), "train_episode_return": w[1],
+                    "nonfinite_obs": jnp.float32(0.0)}
+
+    def train_chunk(ts):
+        ts, summary = core(ts)
+        fault = FAULTS.get(int(ts.step))
+        if fault is not None:
+            kind, arg = fault
+            if kind == "nan_loss":
+                summary = {**summary, arg: jnp.float32(jnp.nan)}
+            elif kind == "nonfinite_obs":
+                summary = {**summary, "nonfinite_obs": jnp.float32(arg)}
+            elif kind == "nan_param":
+                ts = ts.replace(agent={**ts.agent, arg: ts.agent[arg] * jnp.nan})
+            elif kind == "signal":  # delivered while the chunk "runs"
+                for signum in arg:
+                    os.kill(os.getpid(), signum)
+        return ts, summary
+
+    def evaluate(agent, key):
+        ret = agent["w"][0] + jax.random.uniform(key, (cfg.eval_episodes,))
+        return {"return": ret, "success": ret > 1.0, "contacts": jnp.zeros(cfg.eval_episodes)}
+
+    return FakeTrainer(cfg, jax.jit(init), train_chunk, jax.jit(evaluate), cfg.chunk_steps)
+
+
+FAST = ["--chunk-steps", "20", "--eval-every", "40", "--eval-episodes", "3", "--image-size", "16", "--horizon", "10",
+        "--checkpoint-every", "20", "--keep-checkpoints", "3"]
