@@ -1,0 +1,180 @@
+"""experiments/benchmark.py: the agent, train and robosuite sections at tiny sizes (16 px images,
+batches of 4, one timed call), the out-of-memory bookkeeping, the ratios and the flags.
+
+These prove the code paths run and the table holds their rows; no timing is asserted. The
+robosuite test needs robosuite's venv (`python experiments/benchmark.py --only robosuite`
+creates it once) and is skipped without it.
+"""
+
+import importlib.util
+import math
+import pathlib
+import sys
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("vtjax_benchmark", ROOT / "experiments" / "benchmark.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+bench = _load()
+TINY = ["--quick", "--no-write", "--use-cache", "--image-size", "16", "--seconds", "0"]
+
+
+def _rows(rows, prefix):
+    return [r for r in rows if r["what"].startswith(prefix)]
+
+
+def test_agent_section_flax_and_torch():
+    rows, text = bench.benchmark(["--only", "agent", "--agent-batch", "4", "--agent-configs", "multipath", *TINY])
+    (flax,) = _rows(rows, "agent flax multipath")
+    assert flax["rate"] > 0 and flax["compile_s"] > 0 and flax["unit"] == "updates/s" and flax["batch"] == 4
+    assert flax["host_mb"] > 0
+    assert "camera 9 ch + tactile 3 ch + proprio 42" in flax["note"]
+    torch_rows = _rows(rows, "agent torch multipath")
+    assert len(torch_rows) == 1
+    if bench.torch_available()[0]:
+        assert all(r["rate"] > 0 for r in torch_rows)
+        assert "vtjax / torch" in text
+    else:
+        assert all(r["status"] == "skipped" and "torch not installed" in r["note"] for r in torch_rows)
+    assert "| agent |" in text  # the per-section memory table
+
+
+def test_agent_section_without_torch(monkeypatch):
+    monkeypatch.setitem(sys.modules, "torch", None)  # `import torch` raises ImportError
+    ok, message = bench.torch_available()
+    assert not ok and "pip install" in message
+    rows, text = bench.benchmark(["--only", "agent", "--agent-batch", "4", "--agent-configs", "singlepath", *TINY])
+    (flax,) = _rows(rows, "agent flax singlepath")
+    assert flax["rate"] > 0 and "1 encoder on 12 ch + proprio 42" in flax["note"]
+    (torch_row,) = _rows(rows, "agent torch")
+    assert torch_row["rate"] is None and torch_row["status"] == "skipped"
+    assert "| skipped |" in text and "vtjax / torch" not in text
+
+
+def test_torch_update_shapes():
+    torch = pytest.importorskip("torch")
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import torch_drqv2
+
+    agent = torch_drqv2.DrQV2({"camera": 9, "tactile": 3}, 84, 42, 6)
+    assert agent.encoder.repr_dim == 2 * 39_200 + 42  # DrQ-v2's 32 x 35 x 35 per encoder
+    single = torch_drqv2.DrQV2({"singlepath": 12}, 16, 0, 6, singlepath=True)
+    batch = torch_drqv2.random_batch(3, {"camera": 9, "tactile": 3}, 16, 0, 6)
+    before = [p.clone() for p in single.critic_target.parameters()]
+    metrics = single.update(batch)
+    assert all(math.isfinite(v) for v in metrics.values())
+    after = list(single.critic_target.parameters())
+    assert any(not torch.equal(a, b) for a, b in zip(before, after))  # the target moved by tau
+    shifted = torch_drqv2.random_shift(torch.arange(2 * 16 * 16, dtype=torch.float32).reshape(2, 1, 16, 16))
+    assert shifted.shape == (2, 1, 16, 16)
+
+
+def test_train_section_and_replay_bytes():
+    rows, text = bench.benchmark(["--only", "train", "--train-envs", "2", "--train-batch", "4", "--train-chunk", "2",
+                                  "--train-capacity", "256", *TINY])
+    (train,) = _rows(rows, "train ")
+    assert train["batch"] == 2 and train["rate"] > 0 and train["compile_s"] > 0 and train["unit"] == "env steps/s"
+    assert "updates/s" in train["note"]
+    palm, pads = _rows(rows, "replay")
+    # 16 px: camera 768 + tactile 256 (palm) / 512 (2 pads) + proprio + contact + action + reward + first.
+    assert palm["rate"] == 768 + 256 + 14 * 4 + 1 + 6 * 4 + 4 + 1
+    assert pads["rate"] == 768 + 512 + 18 * 4 + 1 + 7 * 4 + 4 + 1
+    assert "Train config: task tactile_reach" in text
+    full = bench.replay_bytes("tactile_reach", 84)
+    assert full["rate"] == 28_310 and "target <= 30,000 B: met" in full["note"]
+    assert bench.replay_bytes("tactile_lift", 84)["rate"] == 35_386
+
+
+def test_robosuite_section():
+    if not bench._venv_ready(bench._venv_python(bench.ROBOSUITE_VENV)):
+        pytest.skip(f"no robosuite venv in {bench.ROBOSUITE_VENV} (python experiments/benchmark.py --only robosuite)")
+    rows, text = bench.benchmark(["--only", "robosuite", "--robosuite-envs", "Lift", *TINY[:-1], "0.2"])
+    assert [r["what"] for r in rows] == ["robosuite Lift default", "robosuite Lift tuned", "robosuite Lift none"]
+    assert all(r["rate"] > 0 and r["host_mb"] > 0 for r in rows)
+    assert "mujoco 3.3.7" in rows[0]["note"] and "MUJOCO_GL=" in rows[0]["note"]
+
+
+def test_out_of_memory_is_recorded_and_larger_batches_skipped():
+    runner = bench.Runner()
+
+    def fake(batch):
+        if batch >= 8:
+            raise bench.PredictedOOM("out of memory (predicted): needs 9.0 GiB, 1.0 GiB free")
+        return {"rate": 10.0 * batch, "unit": "control steps/s", "compile_s": 0.1}
+
+    for b in (4, 8, 16):
+        runner.run("env", "fake", b, fake, b)
+    ok, oom, skipped = runner.rows
+    assert ok["rate"] == 40.0 and oom["status"] == "OOM" and "needs 9.0 GiB" in oom["note"]
+    assert skipped["status"] == "OOM" and "skipped: batch 8" in skipped["note"]
+    text = bench.table(runner.rows)
+    assert text.count("| OOM |") == 2
+    with pytest.raises(ValueError):  # anything but out-of-memory propagates
+        runner.run("env", "broken", 1, lambda: (_ for _ in ()).throw(ValueError("bug")))
+    assert bench.is_oom(RuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 1 bytes"))
+
+
+def test_compile_predicts_out_of_memory(monkeypatch):
+    monkeypatch.setattr(bench, "free_memory_bytes", lambda: 1024)
+    with pytest.raises(bench.PredictedOOM):
+        bench._compile(jax.jit(lambda x: jnp.outer(x, x)), jnp.ones(1024))
+    monkeypatch.setattr(bench, "free_memory_bytes", lambda: None)
+    compiled, seconds = bench._compile(jax.jit(lambda x: x + 1), jnp.ones(4))
+    assert seconds >= 0 and float(compiled(jnp.ones(4))[0]) == 2.0
+
+
+def test_ratios_and_memory_table():
+    def row(section, what, batch, rate):
+        return {"section": section, "what": what, "batch": batch, "rate": rate, "host_mb": 100.0 + rate,
+                "device_mb": None}
+
+    rows = [row("env", "env camera+tactile+proprio 84px tactile_lift", 16, 300.0),
+            row("env", "env camera+tactile+proprio 84px tactile_lift", 128, 600.0),
+            row("env", "env camera+tactile+proprio 84px door", 128, 450.0),
+            row("robosuite", "robosuite Lift default", 1, 12.0),
+            row("robosuite", "robosuite Lift tuned", 1, 15.0),
+            row("robosuite", "robosuite Door default", 1, 10.0),
+            row("agent", "agent flax multipath 84px", 256, 1.0),
+            row("agent", "agent torch multipath 84px", 256, 0.5)]
+    text = "\n".join(bench.ratios(rows))
+    assert "vtjax env tactile_lift (camera+tactile+proprio, batch 128) / robosuite Lift with camera: 50.0x" in text
+    assert "vtjax env door (camera+tactile+proprio, batch 128) / robosuite Door with camera: 45.0x" in text
+    assert "robosuite Lift with tuned camera: 40.0x" in text
+    assert "multipath 84px DrQ-v2 update, batch 256: vtjax / torch 2.00x" in text
+    memory = bench.memory_table(rows)
+    assert "| env | 700 | - |" in memory and "| robosuite | 115 | - |" in memory
+
+
+def test_flags():
+    args = bench.parse_args(["--robosuite", "--only", "env"])
+    assert args.sections == ["env", "robosuite"]
+    args = bench.parse_args([])
+    assert args.sections == list(bench.DEFAULT_SECTIONS) and args.agent_batches == [256]
+    assert args.batches == [1, 16, 128] and args.seconds == 3.0
+    quick = bench.parse_args(["--quick", "--batch", "8"])
+    assert quick.batches == [8] and quick.seconds == 0.5 and quick.tasks == ["tactile_reach"]
+    for bad in (["--only", "nope"], ["--batch", "0"], ["--image-size", "8"], ["--agent-configs", "x"]):
+        with pytest.raises(SystemExit):
+            bench.parse_args(bad)
+    assert bench.host_peak_mb() > 0 and isinstance(bench.reset_host_peak(), bool)
+
+
+def test_failed_baseline_is_a_row(capsys):
+    def broken(*args):
+        raise RuntimeError("robosuite Lift (default) failed: MUJOCO_GL=egl: no display")
+
+    row = bench.Runner().run("robosuite", "robosuite Lift default", 1, bench._tolerant(broken), "py")
+    assert row["rate"] is None and row["status"] == "failed" and "no display" in row["note"]
+    assert "| failed |" in bench.table([row])
+    assert "baseline failed" in capsys.readouterr().err
