@@ -26,6 +26,7 @@ import time
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 import vtjax  # noqa: E402  (import vtjax before jax: it sets the CPU XLA flags)
+import vtjax.envs.panda  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 from PIL import Image  # noqa: E402
@@ -70,14 +71,21 @@ def main(argv=None) -> int:
     frame = jax.jit(lambda s: env.render(s, camera="frontview", height=96, width=96)["rgb"])(state)
     save_png(out / "frontview.png", frame, scale=2)
     save_png(out / "agentview_24px.png", state.obs["camera"])
-    for _ in range(env.horizon - 2):  # at most one episode
+    pressing = 0
+    for _ in range(env.horizon - 2):  # at most one episode; press for 5 steps after the first contact
         state = step(state)
-        if bool(state.info["contact"]):
+        pressing += bool(state.info["contact"])
+        if pressing >= 5:
             break
-    imprint_mm = np.asarray(env.imprints(state.data, state.info["sys"]))[0] * 1e3
+    imprint_mm = np.asarray(env.imprints(state.data, state.info["sys"]))[0] * 1e3  # [24, 24] in mm
     print(f"   after {int(state.info['step'])} scripted steps: contact {bool(state.info['contact'])}, deepest imprint "
-          f"{imprint_mm.max():.2f} mm")
-    save_png(out / "tactile_imprint.png", state.obs["tactile"][..., 0])
+          f"{imprint_mm.max():.2f} mm of the {vtjax.envs.panda.MEMBRANE_H * 1e3:.0f} mm membrane")
+    save_png(out / "tactile_obs.png", state.obs["tactile"][..., 0])  # the agent's uint8 view: 255 = 4 mm
+    # The same imprint colour-mapped from 0 to its deepest pixel, to see its shape.
+    from matplotlib import colormaps
+
+    rgb = colormaps["inferno"](imprint_mm / max(imprint_mm.max(), 1e-6))[..., :3]
+    save_png(out / "tactile_imprint.png", (rgb * 255).astype(np.uint8))
     save_png(out / "agentview_at_contact.png", state.obs["camera"])
 
     # 3. Training: collection, replay and DrQ-v2 updates in one compiled chunk.

@@ -14,7 +14,8 @@ Two layouts are recognised:
 - results folders of `experiments/learning_curve.py` (experiments/results/<task>/<variant>):
   a flat config.json {"task", "agent", "sensors", "steps", "seed", ...}, metrics.csv with
   eval_return / eval_return_std / eval_contacts columns, and eval.json, a list of every
-  evaluation {"step", "return": [...], "success": [...], "contacts": [...]}.
+  evaluation {"step", "return": [...], "success": [...], "contacts": [...]}, and protocol.json
+  (the final agent of its one seed under Same, DR Dynamics and DR Visual) when it ran them.
 
 Table I columns (the paper's, left to right) are named by (sensors, agent variant, train DR);
 `column_of` maps a run to its column key, or None for a combination the table has no column for.
@@ -29,6 +30,7 @@ import math
 import pathlib
 
 CONFIG_FILE, EVALUATION_FILE, EVAL_FILE = "config.json", "evaluation.json", "eval.json"
+PROTOCOL_FILE = "protocol.json"  # learning_curve.py: the final agent under each protocol
 VTP = ("camera", "tactile", "proprio")
 VP = ("camera", "proprio")
 TP = ("tactile", "proprio")
@@ -149,8 +151,39 @@ class Run:
 
     @property
     def evaluation(self) -> dict | None:
+        """evaluation.json; for the results layout without one, the same shape built from its
+        protocol.json (learning_curve.py's final agent under each protocol) and eval.json."""
         data = _read_json(self.path / EVALUATION_FILE)
-        return data if isinstance(data, dict) else None
+        if isinstance(data, dict):
+            return data
+        return self._results_evaluation() if self.layout == "results" else None
+
+    def _results_evaluation(self) -> dict | None:
+        proto = _read_json(self.path / PROTOCOL_FILE)
+        if not isinstance(proto, dict):
+            return None
+        seed, step = proto.get("seed", self.seeds[0]), proto.get("step")
+        protocols = {}
+        for p in PROTOCOLS:
+            v = proto.get(p)
+            if isinstance(v, dict) and _num(v.get("mean")) is not None:
+                protocols[p] = {"label": PROTOCOL_LABELS[p], "dr": PROTOCOL_DR[p], "seed": seed, "step": step,
+                                "episodes": v.get("episodes"), "return_mean": float(v["mean"]),
+                                "return_std": float(v.get("std") or 0.0), "success_rate": v.get("success_rate"),
+                                "contacts_mean": v.get("contacts_mean"),
+                                "per_episode": {k: v[k] for k in ("return", "success", "contacts") if k in v}}
+        finals = self.final_evaluations()
+        training, seeds = None, {}
+        if finals and finals[-1].get("return"):
+            ret = [float(x) for x in finals[-1]["return"]]
+            mean = sum(ret) / len(ret)
+            std = math.sqrt(sum((x - mean) ** 2 for x in ret) / len(ret))
+            training = {"seeds": [seed], "episodes": len(ret), "episodes_per_seed": len(ret), "return_mean": mean,
+                        "return_std": std, "success_rate": None}
+            seeds = {str(seed): {"step": finals[-1].get("step"), "episodes": len(ret), "return_mean": mean,
+                                 "return_std": std}}
+        return {"source": PROTOCOL_FILE, "task": self.task, "agent": self.variant, "training": training,
+                "seeds": seeds, "best_seed": seed, "best_step": step, "protocols": protocols}
 
     def curves(self) -> list[Curve]:
         """One Curve per seed that has metrics."""

@@ -190,24 +190,30 @@ def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
     for (task, col), run in sorted(chosen.items()):
         where = f"{TASK_LABELS[task]} / {COLUMN_BY_KEY[col].label}"
         evaluation = run.evaluation
-        if evaluation is not None and isinstance(evaluation.get("training"), dict):
-            t = evaluation["training"]
-            seeds = t.get("seeds", [])
-            steps = sorted({s.get("step") for s in evaluation.get("seeds", {}).values() if isinstance(s, dict)})
-            cells[task, "training", col] = {
-                "mean": t["return_mean"], "std": t["return_std"], "episodes": t.get("episodes"), "seeds": len(seeds),
-                "steps": "/".join(map(str, steps)), "success_rate": t.get("success_rate"), "run": str(run.path)}
+        if evaluation is not None and (isinstance(evaluation.get("training"), dict) or evaluation.get("protocols")):
+            t = evaluation.get("training")
+            steps = sorted({s.get("step") for s in (evaluation.get("seeds") or {}).values() if isinstance(s, dict)},
+                           key=str)
+            n_seeds = len(t.get("seeds", [])) if isinstance(t, dict) else 0
+            if isinstance(t, dict):
+                cells[task, "training", col] = {
+                    "mean": t["return_mean"], "std": t["return_std"], "episodes": t.get("episodes"), "seeds": n_seeds,
+                    "steps": "/".join(map(str, steps)), "success_rate": t.get("success_rate"), "run": str(run.path)}
             for p, v in (evaluation.get("protocols") or {}).items():
                 if p in ROWS and isinstance(v, dict):
                     cells[task, p, col] = {"mean": v["return_mean"], "std": v["return_std"],
                                            "episodes": v.get("episodes"), "seeds": 1, "steps": str(v.get("step")),
                                            "success_rate": v.get("success_rate"), "run": str(run.path),
                                            "best_seed": v.get("seed")}
-            n_seeds = len(seeds)
-            notes.append(f"{where}: {run.path}, {n_seeds} seed(s) at step {'/'.join(map(str, steps))} "
-                         f"(paper: 5 seeds at 500000), best seed {evaluation.get('best_seed')}")
+            if run.layout == "results":
+                notes.append(f"{where}: {run.path} (experiments/learning_curve.py), 1 seed at step "
+                             f"{evaluation.get('best_step') or '/'.join(map(str, steps))}: Training row from its last "
+                             "evaluation in eval.json, Same/DR rows from protocol.json (that seed, no best-seed choice)")
+            else:
+                notes.append(f"{where}: {run.path}, {n_seeds} seed(s) at step {'/'.join(map(str, steps))} "
+                             f"(paper: 5 seeds at 500000), best seed {evaluation.get('best_seed')}")
             missing = [PROTOCOL_LABELS[p] for p in ROWS[1:] if p not in (evaluation.get("protocols") or {})]
-            if missing:
+            if missing and run.layout == "run":
                 notes.append(f"{where}: not evaluated under {', '.join(missing)}: python experiments/evaluate.py "
                              f"{run.path} --protocol all")
         elif run.layout == "results":
@@ -221,7 +227,7 @@ def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
                                                 "run": str(run.path)}
                 notes.append(f"{where}: Training row from the last evaluation in {run.path / 'eval.json'} "
                              f"({len(finals)} seed, {len(ret)} episodes, step {finals[0].get('step')}); no "
-                             "checkpoint, so no Same/DR rows")
+                             "protocol.json, so no Same/DR rows")
             else:
                 notes.append(f"{where}: {run.path} has no evaluation")
         else:

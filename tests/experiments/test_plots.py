@@ -54,14 +54,29 @@ def test_plots_of_the_results_layout(tmp_path):
     before = snapshot(results)
     rc, out, err = call(plots.main, [results, "--out", tmp_path])
     assert rc == 0, err
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["contacts_tactile_reach.png",
-                                                          "learning_curves_tactile_reach.png"]
+    names = sorted(p.name for p in tmp_path.iterdir())
+    robust = ["robustness_tactile_reach.png"] if list(results.glob("*/protocol.json")) else []
+    assert names == sorted(["contacts_tactile_reach.png", "learning_curves_tactile_reach.png", *robust])
     for p in tmp_path.iterdir():
         _png(p)
     assert snapshot(results) == before
     runs = plots.find_runs(results)
     assert sorted(r.column for r in runs) == ["vtp_mp", "vtp_tac_gate"]
     assert all(len(r.curves()[0].eval_steps) == 11 for r in runs)
+
+
+def test_robustness_bars_of_a_results_run_with_protocol_json(tmp_path):
+    import json
+    import shutil
+
+    run = tmp_path / "results" / "mp_drqv2"
+    shutil.copytree(ROOT / "experiments/results/tactile_reach/mp_drqv2", run)
+    (run / "protocol.json").write_text(json.dumps({p: {"mean": m, "std": 5.0, "episodes": 2, "return": [m - 5, m + 5]}
+                                                   for p, m in (("same", 120.0), ("dr_dynamics", 90.0),
+                                                                ("dr_visual", 30.0))} | {"step": 100000, "seed": 0}))
+    rc, out, err = call(plots.main, [tmp_path / "results", "--out", tmp_path / "fig"])
+    assert rc == 0, err
+    _png(tmp_path / "fig" / "robustness_tactile_reach.png")
 
 
 def test_bad_input_is_refused_and_writes_nothing(evaluated_run, tmp_path):

@@ -79,7 +79,26 @@ def test_results_layout_fills_the_training_row(tmp_path):
 
     last = evals[-1]["return"]
     assert _fmt(float(np.mean(last)), float(np.std(last))) in cells
-    assert "Training row from the last evaluation" in out
+    assert "Training row from" in out
+
+
+def test_results_layout_with_protocol_json_fills_the_protocol_rows(tmp_path):
+    run = tmp_path / "results" / "mp_drqv2"
+    shutil.copytree(ROOT / "experiments/results/tactile_reach/mp_drqv2", run)
+    per = {"return": [100.0, 120.0], "success": [0.0, 1.0], "contacts": [3.0, 5.0]}
+    (run / "protocol.json").write_text(json.dumps({
+        "same": {"mean": 110.0, "std": 10.0, "success_rate": 0.5, "contacts_mean": 4.0, "episodes": 2, **per},
+        "dr_visual": {"mean": 40.0, "std": 2.0, "success_rate": 0.0, "contacts_mean": 1.0, "episodes": 2, **per},
+        "step": 100000, "seed": 0, "wall_s": 1.0}))
+    rc, out, err = call(table1.main, [tmp_path / "results", "--tasks", "tactile_reach", "--out", tmp_path / "t"])
+    assert rc == 0, err
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in out.splitlines() if line.startswith("| ")]
+    vtp = rows[0].index("VTP MP")
+    same = next(r for r in rows if r[1] == "Same" and r[2] == "vtjax")
+    vis = next(r for r in rows if r[1] == "DR Visual" and r[2] == "vtjax")
+    assert same[vtp] == "110 ± 10" and vis[vtp] == "40 ± 2"
+    assert "Same/DR rows from protocol.json" in out
+    assert not any(r[1] == "DR Dynamics" for r in rows)  # neither we nor the paper have it for TactileReach
 
 
 def test_dry_run_prints_the_commands_and_runs_nothing(evaluated_run, tmp_path):
