@@ -118,7 +118,7 @@ def test_env_sharded_evaluation_equals_one_device(four_devices):
 
 def test_seed_sharded_runs_equal_each_seed_alone(four_devices):
     assert four_devices["seed_spec"] == str(P("seed"))
-    # Integers exact; floats within the rounding of the seed-batched (vmapped) init and evaluation.
+    # Integers exact; floats within float rounding (the per-device block compiles its own program).
     assert four_devices["seeds_exact"] and four_devices["seeds"] < 1e-4
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from vtjax.agents import make_config
-from vtjax.train import TrainConfig, chunks_needed, make_train
+from vtjax.train import TrainConfig, chunks_needed, evaluate, make_multi_seed, make_train
 
 STEPS = 3000
 
@@ -78,3 +78,94 @@ def test_learns_to_beat_a_random_policy(trained):
     assert after["return"].mean() > 3 * random.mean(), (after["return"].mean(), random.mean())
     assert after["return"].mean() > 2 * before["return"].mean()
     assert history[-1]["train_episode_return"] > history[0]["train_episode_return"]
+
+
+SEED_CHUNKS = 3  # 150 iterations = 600 agent steps: 2 chunks of seed frames, then 100 updates
+
+
+def _params(agent):
+    return [np.asarray(x, np.float64) for x in jax.tree.leaves(agent.params)]
+
+
+def _norm(xs):
+    return float(np.sqrt(sum(np.sum(x**2) for x in xs)))
+
+
+def _replay(ts):
+    return [np.asarray(x) for x in jax.tree.leaves(ts.buffer)]
+
+
+@pytest.fixture(scope="module")
+def one_seed_at_a_time(trained):
+    trainer = trained[0]
+    keys = jax.random.split(jax.random.key(7), 2)
+    runs = []
+    for k in keys:
+        ts = trainer.init(k)
+        start = _params(ts.agent)
+        for _ in range(SEED_CHUNKS - 1):
+            ts, _ = trainer.train_chunk(ts)
+        seeded = _replay(ts)  # after the seed frames, before any update
+        ts, summary = trainer.train_chunk(ts)
+        runs.append({"start": start, "seeded": seeded, "params": _params(ts.agent), "step": int(ts.step),
+                     "summary": {k: float(v) for k, v in summary.items()}})
+    return keys, runs
+
+
+def test_several_seeds_in_one_program_equal_one_at_a_time(trained, one_seed_at_a_time):
+    keys, runs = one_seed_at_a_time
+    multi = make_multi_seed(trained[0], seeds=2)
+    state = multi.init(keys)
+    for _ in range(SEED_CHUNKS - 1):
+        state, _ = multi.train_chunk(state)
+    seeded = [[np.asarray(x[i]) for x in jax.tree.leaves(state.buffer)] for i in range(2)]
+    state, summary = multi.train_chunk(state)
+    assert summary["critic_loss"].shape == (2,)
+    for i, run in enumerate(runs):
+        assert int(state.step[i]) == run["step"] == 600
+        assert run["summary"]["updates"] == float(summary["updates"][i]) == 100
+        # Up to the first update the replays match: same keys, same random actions, the same
+        # physics and images up to float rounding, which contact amplifies over 150 steps
+        # (measured: a few camera values one level apart, joint velocities within ~6e-3).
+        image_diff, float_diff = 0.0, 0.0
+        for a, b in zip(run["seeded"], seeded[i]):
+            if a.dtype == np.uint8:
+                image_diff = max(image_diff, float(np.mean(a != b)))
+            elif a.dtype.kind == "f":
+                float_diff = max(float_diff, float(np.max(np.abs(a - b))))
+            else:
+                np.testing.assert_array_equal(b, a)
+        # After 100 Adam updates the rounding is amplified to about one step size (lr) in
+        # near-zero-gradient weights: the difference from the seed alone stays a small
+        # fraction of how far training moved the weights.
+        got = _params(jax.tree.map(lambda x: x[i], state.agent))
+        moved = _norm([p - p0 for p, p0 in zip(run["params"], run["start"])])
+        apart = _norm([g - p for g, p in zip(got, run["params"])])
+        report = f"seed {i}: images differ {image_diff:.2e}, floats {float_diff:.2e}, params {apart:.3g} of {moved:.3g}"
+        print(report)
+        assert image_diff < 1e-3 and float_diff < 0.05 and apart < 0.1 * moved, report
+        np.testing.assert_allclose(float(summary["critic_loss"][i]), run["summary"]["critic_loss"], rtol=0.05)
+    # The other seed is a different run: its weights differ by as much as training moved them.
+    assert _norm([a - b for a, b in zip(runs[0]["params"], runs[1]["params"])]) > 0.5 * moved
+    returns = multi.evaluate(state.agent, jax.random.split(jax.random.key(3), 2))["return"]
+    assert returns.shape == (2, trained[0].config.eval_episodes) and np.all(np.isfinite(np.asarray(returns)))
+
+
+def test_seed_count_is_checked(trained):
+    with pytest.raises(ValueError, match="positive integer"):
+        make_multi_seed(trained[0], seeds=0)
+    with pytest.raises(ValueError, match="2 keys"):
+        make_multi_seed(trained[0], seeds=2).init(jax.random.split(jax.random.key(0), 3))
+
+
+def test_evaluate_under_domain_randomisation(trained):
+    trainer, ts, _, _, after = trained
+    same = jax.jit(lambda a, k: evaluate(a, trainer.env, k, 8))(ts.agent, jax.random.key(1))
+    # Same env and key as the trainer's evaluate: the same episodes.
+    np.testing.assert_allclose(np.asarray(same["return"]), after["return"], rtol=1e-5, atol=1e-6)
+    visual = jax.jit(lambda a, k: evaluate(a, trainer.env, k, 8, dr="visual"))(ts.agent, jax.random.key(1))
+    assert visual["return"].shape == (8,) and np.all(np.isfinite(np.asarray(visual["return"])))
+    # The camera agent sees other colours, lights and camera poses: other actions, other returns.
+    assert not np.allclose(np.asarray(visual["return"]), np.asarray(same["return"]))
+    with pytest.raises(ValueError, match="positive integer"):
+        evaluate(ts.agent, trainer.env, jax.random.key(1), 0)

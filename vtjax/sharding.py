@@ -27,8 +27,9 @@ One `jax.sharding.Mesh` with axis names ("seed", "env"):
 * seed (`shard_seeds`): S independent runs of one config, every state leaf with a leading
     seed axis (the layout of `vtjax.train`'s multi-seed trainer), a block of S / D seeds per
     device (`jax.shard_map`): no communication, each seed the run `trainer` alone gives its key
-    (integers exact, floats within the rounding of the seed-batched init and evaluation). Within a device its seeds run one after another in place ("map") or as one
-    batched program ("vmap").
+    (integers exact, floats within float rounding). Within a device its seeds run one after
+    another in place (`vtjax.train.seed_map`); seeds are not vmapped (see
+    `vtjax.train.make_multi_seed` for why).
 
 Several hosts: call ``jax.distributed.initialize()`` at the start of every process, before
 any other JAX call (coordinator address, number of processes and process id as arguments,
@@ -51,10 +52,11 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
+from vtjax.train import seed_map
+
 AXES = ("seed", "env")
 # TrainState fields batched over the N training envs (leading axis N, after any seed axis).
 ENV_FIELDS = ("buffer", "env_state", "frames")
-SEED_LAYOUTS = ("map", "vmap")
 
 
 def make_mesh(num_envs: int | None = None, seeds: int | None = None,
@@ -113,11 +115,11 @@ def shard_trainer(trainer, mesh: Mesh | None = None, devices: Sequence[jax.Devic
     elsewhere (a checkpoint) onto the mesh first, `evaluate` splits its episodes over the env
     axis when they divide evenly. Results equal `trainer`'s on one device.
 
-    A multi-seed trainer (anything with `trainer`, `seeds` and `layout` attributes, such as
+    A multi-seed trainer (anything with `trainer` and `seeds` attributes, such as
     `vtjax.train`'s) goes to `shard_seeds` instead.
     """
-    if all(hasattr(trainer, a) for a in ("trainer", "seeds", "layout")):
-        return shard_seeds(trainer.trainer, trainer.seeds, layout=trainer.layout, mesh=mesh, devices=devices)
+    if all(hasattr(trainer, a) for a in ("trainer", "seeds")):
+        return shard_seeds(trainer.trainer, trainer.seeds, mesh=mesh, devices=devices)
     cfg = trainer.config
     n = cfg.num_envs
     mesh = mesh or make_mesh(num_envs=n, devices=devices)
@@ -154,33 +156,13 @@ class SeedShardedTrainer(NamedTuple):
 
     trainer: Any
     seeds: int
-    layout: str
     mesh: Mesh
     init: Callable
     train_chunk: Callable
     evaluate: Callable
 
 
-def _index(tree, i):
-    return jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), tree)
-
-
-def _in_place_map(fn, stacked):
-    """fn over the leading axis of `stacked`, one slice after another, updated in place."""
-    count = jax.tree.leaves(stacked)[0].shape[0]
-    _, out_shape = jax.eval_shape(fn, _index(stacked, 0))
-    outs = jax.tree.map(lambda a: jax.numpy.zeros((count,) + a.shape, a.dtype), out_shape)
-
-    def body(i, carry):
-        stacked, outs = carry
-        new, out = fn(_index(stacked, i))
-        put = lambda xs, x: jax.lax.dynamic_update_index_in_dim(xs, x, i, 0)  # noqa: E731
-        return jax.tree.map(put, stacked, new), jax.tree.map(put, outs, out)
-
-    return jax.lax.fori_loop(0, count, body, (stacked, outs))
-
-
-def shard_seeds(trainer, seeds: int, layout: str = "map", mesh: Mesh | None = None,
+def shard_seeds(trainer, seeds: int, mesh: Mesh | None = None,
                 devices: Sequence[jax.Device] | None = None) -> SeedShardedTrainer:
     """`seeds` independent runs of `trainer` (a `vtjax.train.Trainer`), a block per device.
 
@@ -191,8 +173,6 @@ def shard_seeds(trainer, seeds: int, layout: str = "map", mesh: Mesh | None = No
     """
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds <= 0:
         raise ValueError(f"seeds must be a positive integer, got {seeds!r}")
-    if layout not in SEED_LAYOUTS:
-        raise ValueError(f"unknown seed layout {layout!r}; valid: {', '.join(SEED_LAYOUTS)}")
     mesh = mesh or make_mesh(num_envs=1, seeds=seeds, devices=devices)
     if seeds % mesh.shape["seed"]:
         raise ValueError(f"seeds ({seeds}) must be a multiple of the mesh's seed axis ({mesh.shape['seed']})")
@@ -203,13 +183,19 @@ def shard_seeds(trainer, seeds: int, layout: str = "map", mesh: Mesh | None = No
     def per_device(fn):
         return jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
 
-    def chunk_block(ts):
-        if layout == "vmap":
-            return jax.vmap(trainer.train_chunk)(ts)
-        return _in_place_map(trainer.train_chunk, ts)
+    local = seeds // mesh.shape["seed"]  # seeds per device block
 
-    init = jax.jit(per_device(jax.vmap(trainer.init)))
-    train_chunk = jax.jit(per_device(chunk_block), donate_argnums=0)
-    evaluate = jax.jit(per_device(jax.vmap(trainer.evaluate)))
-    return SeedShardedTrainer(trainer=trainer, seeds=seeds, layout=layout, mesh=mesh, init=init,
+    def stack(trees):
+        return jax.tree.map(lambda *xs: jax.numpy.stack(xs), *trees)
+
+    def init_block(keys):
+        return stack([trainer.init(keys[i]) for i in range(local)])
+
+    def evaluate_block(agents, keys):
+        return stack([trainer.evaluate(jax.tree.map(lambda x: x[i], agents), keys[i]) for i in range(local)])
+
+    init = jax.jit(per_device(init_block))
+    train_chunk = jax.jit(per_device(lambda ts: seed_map(trainer.train_chunk, ts)), donate_argnums=0)
+    evaluate = jax.jit(per_device(evaluate_block))
+    return SeedShardedTrainer(trainer=trainer, seeds=seeds, mesh=mesh, init=init,
                               train_chunk=train_chunk, evaluate=evaluate)

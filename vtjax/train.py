@@ -231,5 +231,72 @@ def evaluate(agent: drqv2.AgentState, env, key: jax.Array, episodes: int, dr=Non
     return {"return": met["return"], "success": met["success_any"], "contacts": met["contacts"]}
 
 
+class MultiSeedTrainer(NamedTuple):
+    """Several seeds of one config in one program: every leaf of the state gains a seed axis.
+
+    init(keys[S]) -> TrainState[S];  train_chunk(TrainState[S]) -> (TrainState[S], summary[S]);
+    evaluate(agent[S], keys[S]) -> per-episode arrays [S, episodes].
+    """
+
+    trainer: Trainer
+    seeds: int
+    init: Callable[[jax.Array], TrainState]
+    train_chunk: Callable[[TrainState], tuple[TrainState, dict]]
+    evaluate: Callable[[drqv2.AgentState, jax.Array], dict]
+
+
+def _index(tree, i):
+    return jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), tree)
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def seed_map(fn, stacked):
+    """fn(state) -> (state, out) over the leading seed axis, one seed after another, in place.
+
+    Unlike `lax.map`, the stacked state is a `fori_loop` carry, so each seed's slice is
+    updated in place and the program holds one extra seed's temporaries, not a second stack.
+    """
+    seeds = jax.tree.leaves(stacked)[0].shape[0]
+    _, out_shape = jax.eval_shape(fn, _index(stacked, 0))
+    outs = jax.tree.map(lambda a: jnp.zeros((seeds,) + a.shape, a.dtype), out_shape)
+
+    def body(i, carry):
+        stacked, outs = carry
+        new, out = fn(_index(stacked, i))
+        put = lambda xs, x: jax.lax.dynamic_update_index_in_dim(xs, x, i, 0)  # noqa: E731
+        return jax.tree.map(put, stacked, new), jax.tree.map(put, outs, out)
+
+    return jax.lax.fori_loop(0, seeds, body, (stacked, outs))
+
+
+def make_multi_seed(trainer: Trainer, seeds: int) -> MultiSeedTrainer:
+    """Trains `seeds` seeds of `trainer.config` in one compiled program.
+
+    The chunk runs the seeds one after another inside one program (`seed_map`), so each seed
+    computes exactly what `trainer.train_chunk` computes alone (tests/test_train.py checks
+    it). Batching seeds with `vmap` instead is not offered: on a GPU its convolutions become
+    grouped convolutions (2.3x slower than sequential seeds, and gpu_probe.py measures the
+    update both ways), and on XLA CPU (jax 0.10.2) the vmapped network initialisation
+    deadlocked. `init` and `evaluate` call the single-seed functions per seed (already
+    compiled) and stack or split the results.
+    """
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds <= 0:
+        raise ValueError(f"seeds must be a positive integer, got {seeds!r}")
+
+    def init(keys: jax.Array) -> TrainState:
+        if keys.shape != (seeds,):
+            raise ValueError(f"init needs {seeds} keys (one per seed), got shape {keys.shape}")
+        return _stack([trainer.init(k) for k in keys])
+
+    def evaluate(agents: drqv2.AgentState, keys: jax.Array) -> dict:
+        return _stack([trainer.evaluate(jax.tree.map(lambda x: x[i], agents), keys[i]) for i in range(seeds)])
+
+    chunk = jax.jit(lambda stacked: seed_map(trainer.train_chunk, stacked), donate_argnums=0)
+    return MultiSeedTrainer(trainer=trainer, seeds=seeds, init=init, train_chunk=chunk, evaluate=evaluate)
+
+
 def chunks_needed(cfg: TrainConfig) -> int:
     return math.ceil(cfg.steps / (cfg.chunk_steps * cfg.num_envs))

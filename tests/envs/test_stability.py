@@ -1,7 +1,12 @@
-"""Stress: 256 vmapped environments per task, random actions, DR dynamics, one full horizon.
+"""Stress: vmapped environments per task under random actions and DR dynamics (+ visual).
 
-The suite runs a 100-step horizon (256 x 100 control steps = 256k physics steps per task, a
-few minutes on 2 cores); set VTJAX_STRESS_HORIZON=500 for the paper's full 500-step episodes.
+The suite runs 256 envs, one 100-step episode, physics only (256 x 100 control steps = 256k
+physics steps per task, a few minutes on 2 cores). The full stress of the reliability issue
+(1,024 envs, several 500-step episodes, both images checked every step, DR dynamics and
+visual together) runs on an accelerator:
+
+    VTJAX_STRESS_ENVS=1024 VTJAX_STRESS_HORIZON=500 VTJAX_STRESS_EPISODES=3 \
+    VTJAX_STRESS_IMAGES=1 pytest tests/envs/test_stability.py
 """
 
 import os
@@ -12,16 +17,22 @@ import numpy as np
 import pytest
 
 import vtjax
-from vtjax.envs import scenes
+from vtjax.envs import panda, scenes
 
-N_ENVS = 256
+N_ENVS = int(os.environ.get("VTJAX_STRESS_ENVS", "256"))
 HORIZON = int(os.environ.get("VTJAX_STRESS_HORIZON", "100"))
+EPISODES = int(os.environ.get("VTJAX_STRESS_EPISODES", "1"))
+IMAGES = os.environ.get("VTJAX_STRESS_IMAGES", "0") == "1"
 
 
 @pytest.mark.parametrize("task", vtjax.TASKS)
 def test_random_actions_under_dr_dynamics_stay_finite_and_above_table(task):
-    env = vtjax.make(task, dr="dynamics", horizon=HORIZON)
+    if IMAGES:
+        env = vtjax.make(task, sensors=("camera", "tactile", "proprio"), dr=("dynamics", "visual"), horizon=HORIZON)
+    else:
+        env = vtjax.make(task, dr="dynamics", horizon=HORIZON)
     objects = np.array(env.object_bodies)
+    steps = HORIZON * EPISODES
 
     def rollout(keys):
         def body(s, k):
@@ -29,14 +40,20 @@ def test_random_actions_under_dr_dynamics_stay_finite_and_above_table(task):
             s = env.batch_step(s, a)
             lowest = jnp.min(s.data.xpos[:, objects, 2])
             bad = ~jnp.all(jnp.isfinite(s.data.qpos)) | ~jnp.all(jnp.isfinite(s.data.qvel))
+            bad |= ~jnp.all(jnp.isfinite(s.obs["proprio"]))
+            if IMAGES:  # the uint8 observations are in range by type: check the metric imprint
+                imp = jax.vmap(env.imprints)(s.data, s.info["sys"])
+                bad |= ~jnp.all(jnp.isfinite(imp)) | (jnp.min(imp) < 0) | (jnp.max(imp) > panda.MEMBRANE_H + 1e-6)
             return s, (lowest, bad, jnp.max(jnp.abs(s.data.qvel)), jnp.sum(s.done))
         s0 = jax.vmap(env.reset)(keys)
-        return jax.lax.scan(body, s0, jax.random.split(jax.random.key(1), HORIZON))[1]
+        return jax.lax.scan(body, s0, jax.random.split(jax.random.key(1), steps))[1]
 
     lowest, bad, speed, done = map(np.asarray, jax.jit(rollout)(jax.random.split(jax.random.key(0), N_ENVS)))
-    assert not bad.any(), f"non-finite physics at steps {np.nonzero(bad)[0][:10]}"
+    assert not bad.any(), f"non-finite physics or images at steps {np.nonzero(bad)[0][:10]}"
     # Every object body stays on or above the table top (a few mm of contact softness aside).
     assert lowest.min() > scenes.TABLE_TOP - 0.005, lowest.min()
     assert speed.max() < 100.0, speed.max()
-    # No early resets: only the horizon ends episodes, all at once on the last step.
-    assert done[:-1].sum() == 0 and done[-1] == N_ENVS
+    # No early resets: only the horizon ends episodes, all at once on each episode's last step.
+    ends = np.arange(HORIZON - 1, steps, HORIZON)
+    np.testing.assert_array_equal(done[ends], N_ENVS)
+    assert done.sum() == N_ENVS * EPISODES
