@@ -7,6 +7,8 @@ persistent cache makes a second run of the suite skip most compilation.
 import os
 import pathlib
 
+import pytest
+
 # A per-user cache outside the checkout, so a fresh clone on the same machine (CI) reuses it.
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "vtjax" / "jax"))
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -17,3 +19,38 @@ import jax  # noqa: E402
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+# --- Two tiers --------------------------------------------------------------------------
+# `pytest tests` (the README's command, and CI's) runs the quick tier: every unit and oracle
+# test at tiny sizes, about 20 minutes on 2 cores from a cold compilation cache. Tests marked
+# `slow` (learning on CPU, the stress rollouts, kill-and-resume at random moments, the sharded
+# 4-device programs, ...) each compile and run for minutes; they run with `--full` (or
+# VTJAX_FULL_TESTS=1), about an hour more on 2 cores.
+
+
+def pytest_addoption(parser):
+    parser.addoption("--full", action="store_true", default=False,
+                     help="also run the slow tier (tests marked `slow`; about an hour more on 2 cores)")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: minutes per test on 2 cores; runs only with --full")
+    config.addinivalue_line("markers", "xdist_group(name): tests that pytest-xdist keeps on one worker")
+    if config.getoption("--full"):  # test modules read it at import, for their full-size settings
+        os.environ["VTJAX_FULL_TESTS"] = "1"
+
+
+def pytest_collection_modifyitems(config, items):
+    # Under pytest-xdist (`-n 2 --dist loadgroup`, the README's command) each test file runs
+    # whole on one worker, keeping its compiled fixtures; tests/experiments/ shares session
+    # fixtures (a finished and an evaluated run) across its files, so it is one group.
+    for item in items:
+        parts = pathlib.Path(str(item.fspath)).relative_to(pathlib.Path(__file__).parent).parts
+        item.add_marker(pytest.mark.xdist_group(parts[0] if parts[0] == "experiments" else "/".join(parts)))
+    if config.getoption("--full") or os.environ.get("VTJAX_FULL_TESTS") == "1":
+        return
+    skip = pytest.mark.skip(reason="slow tier: run with `pytest tests --full`")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)

@@ -80,6 +80,7 @@ def test_torch_update_shapes():
     assert shifted.shape == (2, 1, 16, 16)
 
 
+@pytest.mark.slow  # compiles a training chunk of its own: ~100 s on 2 cores from a cold cache
 def test_train_section_and_replay_bytes():
     rows, text = bench.benchmark(["--only", "train", "--train-envs", "2", "--train-batch", "4", "--train-chunk", "2",
                                   "--train-capacity", "256", *TINY])
@@ -91,6 +92,9 @@ def test_train_section_and_replay_bytes():
     assert palm["rate"] == 768 + 256 + 14 * 4 + 1 + 6 * 4 + 4 + 1
     assert pads["rate"] == 768 + 512 + 18 * 4 + 1 + 7 * 4 + 4 + 1
     assert "Train config: task tactile_reach" in text
+
+
+def test_replay_bytes_per_transition_at_84_px():
     full = bench.replay_bytes("tactile_reach", 84)
     assert full["rate"] == 28_310 and "target <= 30,000 B: met" in full["note"]
     assert bench.replay_bytes("tactile_lift", 84)["rate"] == 35_386

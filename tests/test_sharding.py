@@ -4,7 +4,8 @@ with the env batch split over the devices equal one device's, and seeds split ov
 equal each seed trained alone. Plus the mesh and layout rules, in process on one device.
 
 The subprocess compiles three training programs (one device, env-sharded, seed-sharded):
-about 25 minutes on 2 busy CPU cores from a cold compilation cache, 5 from a warm one.
+about 25 minutes on 2 busy CPU cores from a cold compilation cache, 5 from a warm one: the
+slow tier (`pytest tests --full`).
 """
 
 import contextlib
@@ -102,6 +103,7 @@ def four_devices():
     return json.loads(line[len("RESULT "):])
 
 
+@pytest.mark.slow
 def test_env_sharded_chunk_equals_one_device(four_devices):
     r = four_devices
     assert r["devices"] == 4 and r["env_spec"] == str(P("env"))
@@ -111,11 +113,13 @@ def test_env_sharded_chunk_equals_one_device(four_devices):
     assert r["env_state"] < 1e-4 and r["summary"] < 1e-4
 
 
+@pytest.mark.slow
 def test_env_sharded_evaluation_equals_one_device(four_devices):
     assert four_devices["eval_devices"] == 4
     assert four_devices["evaluate"] < 1e-4
 
 
+@pytest.mark.slow
 def test_seed_sharded_runs_equal_each_seed_alone(four_devices):
     assert four_devices["seed_spec"] == str(P("seed"))
     # Integers exact; floats within float rounding (the per-device block compiles its own program).

@@ -1,5 +1,8 @@
 """make_train: the compiled collection + update loop, and learning on a small CPU problem.
 
+The learning tests are the slow tier (`pytest tests --full`; about 10 minutes on 2 cores);
+the quick tier trains through experiments/run.py's tiny runs (tests/experiments).
+
 One trainer is compiled once for the module (a few minutes on 2 cores) and trained for 3,000
 agent steps; the tests read its history. (At 2,000 steps the same agent was only 2.6x a
 random policy; at 3,000 it reached an eval return of 1.01 against ~0.08 for random.)
@@ -21,13 +24,19 @@ STEPS = 3000
 
 
 @pytest.fixture(scope="module")
-def trained():
+def trainer():
+    """The learning configuration's trainer (built, not compiled: jit compiles on first call)."""
     agent = make_config("mp_drqv2", num_train_steps=STEPS, num_seed_frames=400, batch_size=64,
                         replay_capacity=20_000, hidden_dim=128, feature_dim=32, lr=3e-4,
                         stddev_schedule=(1.0, 0.2, STEPS))
     cfg = TrainConfig(task="tactile_reach", sensors=("camera", "proprio"), agent=agent, num_envs=4, horizon=25,
                       image_size=16, chunk_steps=50, eval_episodes=8)
-    trainer = make_train(cfg)
+    return make_train(cfg)
+
+
+@pytest.fixture(scope="module")
+def trained(trainer):
+    cfg = trainer.config
     ts = trainer.init(jax.random.key(0))
     before = trainer.evaluate(ts.agent, jax.random.key(1))
     history = []
@@ -55,6 +64,7 @@ def _random_policy_return(trainer, key, episodes=8):
     return np.asarray(jax.jit(run)(key))
 
 
+@pytest.mark.slow
 def test_steps_and_update_to_data_ratio(trained):
     trainer, ts, history, _, _ = trained
     assert int(ts.step) == STEPS
@@ -65,6 +75,7 @@ def test_steps_and_update_to_data_ratio(trained):
     assert all(np.isfinite(h["critic_loss"]) and np.isfinite(h["actor_loss"]) for h in history)
 
 
+@pytest.mark.slow
 def test_replay_holds_every_frame(trained):
     _, ts, _, _, _ = trained
     # Per env: the first reset frame, 750 step frames, and each of the 30 episode ends writes
@@ -72,6 +83,7 @@ def test_replay_holds_every_frame(trained):
     np.testing.assert_array_equal(np.asarray(ts.buffer.written), [781] * 4)
 
 
+@pytest.mark.slow
 def test_learns_to_beat_a_random_policy(trained):
     trainer, _, history, before, after = trained
     random = _random_policy_return(trainer, jax.random.key(2))
@@ -112,6 +124,7 @@ def one_seed_at_a_time(trained):
     return keys, runs
 
 
+@pytest.mark.slow
 def test_several_seeds_in_one_program_equal_one_at_a_time(trained, one_seed_at_a_time):
     keys, runs = one_seed_at_a_time
     multi = make_multi_seed(trained[0], seeds=2)
@@ -151,13 +164,14 @@ def test_several_seeds_in_one_program_equal_one_at_a_time(trained, one_seed_at_a
     assert returns.shape == (2, trained[0].config.eval_episodes) and np.all(np.isfinite(np.asarray(returns)))
 
 
-def test_seed_count_is_checked(trained):
+def test_seed_count_is_checked(trainer):
     with pytest.raises(ValueError, match="positive integer"):
-        make_multi_seed(trained[0], seeds=0)
+        make_multi_seed(trainer, seeds=0)
     with pytest.raises(ValueError, match="2 keys"):
-        make_multi_seed(trained[0], seeds=2).init(jax.random.split(jax.random.key(0), 3))
+        make_multi_seed(trainer, seeds=2).init(jax.random.split(jax.random.key(0), 3))
 
 
+@pytest.mark.slow
 def test_evaluate_under_domain_randomisation(trained):
     trainer, ts, _, _, after = trained
     same = jax.jit(lambda a, k: evaluate(a, trainer.env, k, 8))(ts.agent, jax.random.key(1))

@@ -52,7 +52,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from vtjax.train import seed_map
+from vtjax.train import seed_map, stack_trees
 
 AXES = ("seed", "env")
 # TrainState fields batched over the N training envs (leading axis N, after any seed axis).
@@ -185,14 +185,11 @@ def shard_seeds(trainer, seeds: int, mesh: Mesh | None = None,
 
     local = seeds // mesh.shape["seed"]  # seeds per device block
 
-    def stack(trees):
-        return jax.tree.map(lambda *xs: jax.numpy.stack(xs), *trees)
-
     def init_block(keys):
-        return stack([trainer.init(keys[i]) for i in range(local)])
+        return stack_trees([trainer.init(keys[i]) for i in range(local)])
 
     def evaluate_block(agents, keys):
-        return stack([trainer.evaluate(jax.tree.map(lambda x: x[i], agents), keys[i]) for i in range(local)])
+        return stack_trees([trainer.evaluate(jax.tree.map(lambda x: x[i], agents), keys[i]) for i in range(local)])
 
     init = jax.jit(per_device(init_block))
     train_chunk = jax.jit(per_device(lambda ts: seed_map(trainer.train_chunk, ts)), donate_argnums=0)

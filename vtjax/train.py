@@ -249,7 +249,8 @@ def _index(tree, i):
     return jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), tree)
 
 
-def _stack(trees):
+def stack_trees(trees):
+    """Stack a list of equal-structured pytrees along a new leading (seed) axis."""
     return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
 
 
@@ -289,10 +290,10 @@ def make_multi_seed(trainer: Trainer, seeds: int) -> MultiSeedTrainer:
     def init(keys: jax.Array) -> TrainState:
         if keys.shape != (seeds,):
             raise ValueError(f"init needs {seeds} keys (one per seed), got shape {keys.shape}")
-        return _stack([trainer.init(k) for k in keys])
+        return stack_trees([trainer.init(k) for k in keys])
 
     def evaluate(agents: drqv2.AgentState, keys: jax.Array) -> dict:
-        return _stack([trainer.evaluate(jax.tree.map(lambda x: x[i], agents), keys[i]) for i in range(seeds)])
+        return stack_trees([trainer.evaluate(jax.tree.map(lambda x: x[i], agents), keys[i]) for i in range(seeds)])
 
     chunk = jax.jit(lambda stacked: seed_map(trainer.train_chunk, stacked), donate_argnums=0)
     return MultiSeedTrainer(trainer=trainer, seeds=seeds, init=init, train_chunk=chunk, evaluate=evaluate)

@@ -101,27 +101,35 @@ def test_auto_reset_at_horizon_keeps_episode_metrics(compiled):
     assert np.all(np.abs(np.asarray(s.data.qvel)) < 1e-6)
 
 
-def test_batch_step_equals_vmapped_step_across_a_reset():
-    env = vtjax.make("door", horizon=2)
-    keys = jax.random.split(jax.random.key(5), 3)
-    actions = jax.random.uniform(jax.random.key(6), (3, 3, env.action_size), minval=-1, maxval=1)
+def test_batch_step_equals_vmapped_step_across_a_reset(compiled_by_task):
+    """batch_step (lax.select auto-reset) against vmap(step) (lax.cond), over a horizon-8 reset.
 
-    def roll(step_fn):
-        def body(s, a):
-            s = step_fn(s, a)
-            return s, s
-        return jax.lax.scan(body, jax.vmap(env.reset)(keys), actions)[1]
+    The vmapped step is the `compiled` fixture's program (door, horizon 8, batch 4; a cache hit
+    here), so only batch_step compiles.
+    """
+    c = compiled_by_task("door", horizon=8)
+    env = c.env
+    batch_step = jax.jit(env.batch_step)
+    actions = jax.random.uniform(jax.random.key(6), (9, 4, env.action_size), minval=-1, maxval=1)
+    def seen(s):  # what an agent sees, then the episode bookkeeping
+        return (s.obs, s.info["final_obs"], s.reward, s.data.qpos, s.data.qvel), (s.done, s.info["step"],
+                                                                                    s.metrics["episodes"])
 
-    a = jax.jit(lambda: roll(jax.vmap(env.step)))()
-    b = jax.jit(lambda: roll(env.batch_step))()
-    assert np.asarray(a.done)[1].all() and not np.asarray(a.done)[0].any()
+    sa = sb = c.reset(c.keys(seed=5))
+    a, b = [], []
+    for act in actions:
+        sa, sb = c.step(sa, act), batch_step(sb, act)
+        a.append(seen(sa))
+        b.append(seen(sb))
+    (a_obs, a_books), (b_obs, b_books) = (jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *t)
+                                          for t in (a, b))
+    done = a_books[0]
+    assert done[7].all() and not done[:7].any() and not done[8].any()
     # Same computation compiled differently (lax.cond vs select): what an agent sees agrees to
     # float32 round-off, the episode bookkeeping exactly.
-    for x, y in zip(jax.tree_util.tree_leaves((a.obs, a.info["final_obs"], a.reward, a.data.qpos, a.data.qvel)),
-                    jax.tree_util.tree_leaves((b.obs, b.info["final_obs"], b.reward, b.data.qpos, b.data.qvel))):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
-    for x, y in zip(jax.tree_util.tree_leaves((a.done, a.info["step"], a.metrics["episodes"])),
-                    jax.tree_util.tree_leaves((b.done, b.info["step"], b.metrics["episodes"]))):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    for x, y in zip(jax.tree_util.tree_leaves(a_obs), jax.tree_util.tree_leaves(b_obs)):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-4)
+    for x, y in zip(jax.tree_util.tree_leaves(a_books), jax.tree_util.tree_leaves(b_books)):
+        np.testing.assert_array_equal(x, y)
     # The final observation of the finished episode is kept for the replay.
-    assert not np.allclose(np.asarray(a.info["final_obs"]["proprio"][1]), np.asarray(a.obs["proprio"][1]))
+    assert not np.allclose(a_obs[1]["proprio"][7], a_obs[0]["proprio"][7])

@@ -1,7 +1,7 @@
 """Stress: vmapped environments per task under random actions and DR dynamics (+ visual).
 
-The suite runs 256 envs, one 100-step episode, physics only (256 x 100 control steps = 256k
-physics steps per task, a few minutes on 2 cores). The full stress of the reliability issue
+The quick tier runs 32 envs for one 40-step episode, physics only; `pytest --full` runs 256
+envs for one 100-step episode (256k physics steps per task, a few minutes on 2 cores). The full stress of the reliability issue
 (1,024 envs, several 500-step episodes, both images checked every step, DR dynamics and
 visual together) runs on an accelerator:
 
@@ -19,8 +19,9 @@ import pytest
 import vtjax
 from vtjax.envs import panda, scenes
 
-N_ENVS = int(os.environ.get("VTJAX_STRESS_ENVS", "256"))
-HORIZON = int(os.environ.get("VTJAX_STRESS_HORIZON", "100"))
+FULL = os.environ.get("VTJAX_FULL_TESTS") == "1"
+N_ENVS = int(os.environ.get("VTJAX_STRESS_ENVS", "256" if FULL else "32"))
+HORIZON = int(os.environ.get("VTJAX_STRESS_HORIZON", "100" if FULL else "40"))
 EPISODES = int(os.environ.get("VTJAX_STRESS_EPISODES", "1"))
 IMAGES = os.environ.get("VTJAX_STRESS_IMAGES", "0") == "1"
 

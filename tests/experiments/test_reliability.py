@@ -8,6 +8,7 @@ Two kinds of tests:
   hidden 32, 8 chunks of 20 agent steps). One trainer is built per module and shared by the
   in-process runs (the reference, its twin, the NaN injection); the kill series runs the CLI
   in subprocesses, which reuse the compiled programs through the persistent compilation cache.
+  These are the slow tier (about 9 minutes on 2 cores from a cold cache): `pytest --full`.
 """
 
 from __future__ import annotations
@@ -352,6 +353,7 @@ def assert_same_run(folder: pathlib.Path, reference_folder: pathlib.Path) -> Non
     assert e_got["per_episode"] == e_want["per_episode"] and e_got["step"] == 160
 
 
+@pytest.mark.slow
 def test_reference_run_is_complete_and_finite(reference):
     folder, arrays, _ = reference
     jsonl, _ = support.rows(folder)
@@ -363,6 +365,7 @@ def test_reference_run_is_complete_and_finite(reference):
     assert [s for s, _ in tags["critic_loss"]] == REAL_STEPS and "eval_return_mean" in tags
 
 
+@pytest.mark.slow
 def test_same_seed_gives_bit_identical_metrics_and_parameters(reference, shared_trainer, tmp_path):
     folder, arrays, _ = reference
     rc, err = call([*REAL, "--out", str(tmp_path / "twin")])
@@ -375,6 +378,7 @@ def test_same_seed_gives_bit_identical_metrics_and_parameters(reference, shared_
             assert_same_arrays(c.read_arrays(140), r.read_arrays(140))
 
 
+@pytest.mark.slow
 def test_nan_in_real_parameters_stops_the_run(reference, shared_trainer, monkeypatch, tmp_path):
     trainer = shared_trainer
 
@@ -479,6 +483,7 @@ def _last_step(folder: pathlib.Path) -> int:
     return 0
 
 
+@pytest.mark.slow
 def test_sigkill_at_random_moments_then_resume_loses_and_duplicates_nothing(reference, tmp_path):
     """Five interruptions of one run (four SIGKILLs: after a checkpoint, during a checkpoint
     write, during start-up, right after a metrics row; one SIGTERM), each followed by a resume;
