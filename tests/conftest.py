@@ -36,18 +36,11 @@ def pytest_addoption(parser):
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: minutes per test on 2 cores; runs only with --full")
-    config.addinivalue_line("markers", "xdist_group(name): tests that pytest-xdist keeps on one worker")
     if config.getoption("--full"):  # test modules read it at import, for their full-size settings
         os.environ["VTJAX_FULL_TESTS"] = "1"
 
 
 def pytest_collection_modifyitems(config, items):
-    # Under pytest-xdist (`-n 2 --dist loadgroup`, the README's command) each test file runs
-    # whole on one worker, keeping its compiled fixtures; tests/experiments/ shares session
-    # fixtures (a finished and an evaluated run) across its files, so it is one group.
-    for item in items:
-        parts = pathlib.Path(str(item.fspath)).relative_to(pathlib.Path(__file__).parent).parts
-        item.add_marker(pytest.mark.xdist_group(parts[0] if parts[0] == "experiments" else "/".join(parts)))
     if config.getoption("--full") or os.environ.get("VTJAX_FULL_TESTS") == "1":
         return
     skip = pytest.mark.skip(reason="slow tier: run with `pytest tests --full`")
