@@ -1,9 +1,9 @@
 """Stress: vmapped environments per task under random actions and DR dynamics (+ visual).
 
 The quick tier runs 32 envs for one 40-step episode, physics only; `pytest --full` runs 256
-envs for one 100-step episode (256k physics steps per task, a few minutes on 2 cores). The full stress of the reliability issue
-(1,024 envs, several 500-step episodes, both images checked every step, DR dynamics and
-visual together) runs on an accelerator:
+envs for one full 500-step episode (128k control steps per task, about 7 minutes each on 2
+cores). The full stress of the reliability issue (1,024 envs, several 500-step episodes, both
+images checked every step, DR dynamics and visual together) runs on an accelerator:
 
     VTJAX_STRESS_ENVS=1024 VTJAX_STRESS_HORIZON=500 VTJAX_STRESS_EPISODES=3 \
     VTJAX_STRESS_IMAGES=1 pytest tests/envs/test_stability.py
@@ -21,7 +21,7 @@ from vtjax.envs import panda, scenes
 
 FULL = os.environ.get("VTJAX_FULL_TESTS") == "1"
 N_ENVS = int(os.environ.get("VTJAX_STRESS_ENVS", "256" if FULL else "32"))
-HORIZON = int(os.environ.get("VTJAX_STRESS_HORIZON", "100" if FULL else "40"))
+HORIZON = int(os.environ.get("VTJAX_STRESS_HORIZON", "500" if FULL else "40"))
 EPISODES = int(os.environ.get("VTJAX_STRESS_EPISODES", "1"))
 IMAGES = os.environ.get("VTJAX_STRESS_IMAGES", "0") == "1"
 
