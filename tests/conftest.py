@@ -14,16 +14,6 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".c
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import vtjax  # noqa: E402,F401  (sets XLA_FLAGS before the backend starts)
-from vtjax._xla import CPU_XLA_FLAGS  # noqa: E402
-
-# Single-threaded Eigen in the tests: on 2 cores, batched MJX steps deadlocked inside XLA CPU
-# (both intra-op pool threads in a batched LAPACK Cholesky, lapack_spotrf_ffi, each waiting on
-# the pool for its own batch tasks; 0% CPU; seen on the TactileLift stress rollout at 256 envs,
-# and CI timed out at that test). Measured: TactileLift physics at batch 128, 449 control
-# steps/s with the default pool, 514 with this flag. Set before the first computation.
-if os.environ.get("XLA_FLAGS") == CPU_XLA_FLAGS:
-    os.environ["XLA_FLAGS"] = f"{CPU_XLA_FLAGS} --xla_cpu_multi_thread_eigen=false"
-
 import jax  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])

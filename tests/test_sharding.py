@@ -94,8 +94,7 @@ print("RESULT " + json.dumps(out))
 
 @pytest.fixture(scope="module")
 def four_devices():
-    flags = f"--xla_force_host_platform_device_count=4 {CPU_XLA_FLAGS} --xla_cpu_multi_thread_eigen=false"
-    env = dict(os.environ, XLA_FLAGS=flags,
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count=4 {CPU_XLA_FLAGS}",
                JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
     env.setdefault("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "vtjax" / "jax"))
     done = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True, text=True, timeout=1800)
