@@ -23,15 +23,16 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 # --- Two tiers --------------------------------------------------------------------------
 # `pytest tests` (the README's command, and CI's) runs the quick tier: every unit and oracle
-# test at tiny sizes, about 20 minutes on 2 cores from a cold compilation cache. Tests marked
-# `slow` (learning on CPU, the stress rollouts, kill-and-resume at random moments, the sharded
-# 4-device programs, ...) each compile and run for minutes; they run with `--full` (or
-# VTJAX_FULL_TESTS=1), about an hour more on 2 cores.
+# test at tiny sizes, 30 minutes on 2 cores from a cold compilation cache (measured). Tests
+# marked `slow` (learning on CPU, kill-and-resume of real runs, the sharded 4-device programs,
+# ...) each compile and run for minutes; they run with `--full` (or VTJAX_FULL_TESTS=1), which
+# also grows the stress rollouts to full size (tests/envs/test_stability.py): about 70 minutes
+# more on 2 cores.
 
 
 def pytest_addoption(parser):
     parser.addoption("--full", action="store_true", default=False,
-                     help="also run the slow tier (tests marked `slow`; about an hour more on 2 cores)")
+                     help="also run the slow tier (tests marked `slow`, full-size stress; ~70 min more on 2 cores)")
 
 
 def pytest_configure(config):
@@ -41,7 +42,7 @@ def pytest_configure(config):
 
 
 def pytest_collection_modifyitems(config, items):
-    if config.getoption("--full") or os.environ.get("VTJAX_FULL_TESTS") == "1":
+    if os.environ.get("VTJAX_FULL_TESTS") == "1":  # --full or set by the caller
         return
     skip = pytest.mark.skip(reason="slow tier: run with `pytest tests --full`")
     for item in items:

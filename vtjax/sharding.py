@@ -52,7 +52,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from vtjax.train import seed_map, stack_trees
+from vtjax.train import evaluate_seeds, init_seeds, seed_map
 
 AXES = ("seed", "env")
 # TrainState fields batched over the N training envs (leading axis N, after any seed axis).
@@ -183,16 +183,9 @@ def shard_seeds(trainer, seeds: int, mesh: Mesh | None = None,
     def per_device(fn):
         return jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
 
-    local = seeds // mesh.shape["seed"]  # seeds per device block
-
-    def init_block(keys):
-        return stack_trees([trainer.init(keys[i]) for i in range(local)])
-
-    def evaluate_block(agents, keys):
-        return stack_trees([trainer.evaluate(jax.tree.map(lambda x: x[i], agents), keys[i]) for i in range(local)])
-
-    init = jax.jit(per_device(init_block))
+    # Each device's block of seeds (keys[seeds // devices]): the single-seed functions per seed.
+    init = jax.jit(per_device(lambda keys: init_seeds(trainer, keys)))
     train_chunk = jax.jit(per_device(lambda ts: seed_map(trainer.train_chunk, ts)), donate_argnums=0)
-    evaluate = jax.jit(per_device(evaluate_block))
+    evaluate = jax.jit(per_device(lambda agents, keys: evaluate_seeds(trainer, agents, keys)))
     return SeedShardedTrainer(trainer=trainer, seeds=seeds, mesh=mesh, init=init,
                               train_chunk=train_chunk, evaluate=evaluate)

@@ -249,9 +249,18 @@ def _index(tree, i):
     return jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), tree)
 
 
-def stack_trees(trees):
-    """Stack a list of equal-structured pytrees along a new leading (seed) axis."""
+def _stack(trees):
     return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def init_seeds(trainer: Trainer, keys: jax.Array) -> TrainState:
+    """`trainer.init` for each key of `keys[S]`, stacked along a leading seed axis."""
+    return _stack([trainer.init(keys[i]) for i in range(keys.shape[0])])
+
+
+def evaluate_seeds(trainer: Trainer, agents: drqv2.AgentState, keys: jax.Array) -> dict:
+    """`trainer.evaluate` of each seed's agent (leading axis S) with its key, stacked."""
+    return _stack([trainer.evaluate(jax.tree.map(lambda x: x[i], agents), keys[i]) for i in range(keys.shape[0])])
 
 
 def seed_map(fn, stacked):
@@ -290,10 +299,10 @@ def make_multi_seed(trainer: Trainer, seeds: int) -> MultiSeedTrainer:
     def init(keys: jax.Array) -> TrainState:
         if keys.shape != (seeds,):
             raise ValueError(f"init needs {seeds} keys (one per seed), got shape {keys.shape}")
-        return stack_trees([trainer.init(k) for k in keys])
+        return init_seeds(trainer, keys)
 
     def evaluate(agents: drqv2.AgentState, keys: jax.Array) -> dict:
-        return stack_trees([trainer.evaluate(jax.tree.map(lambda x: x[i], agents), keys[i]) for i in range(seeds)])
+        return evaluate_seeds(trainer, agents, keys)
 
     chunk = jax.jit(lambda stacked: seed_map(trainer.train_chunk, stacked), donate_argnums=0)
     return MultiSeedTrainer(trainer=trainer, seeds=seeds, init=init, train_chunk=chunk, evaluate=evaluate)

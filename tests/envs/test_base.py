@@ -8,7 +8,6 @@ import mujoco
 import numpy as np
 import pytest
 
-import vtjax
 from vtjax.envs import panda
 
 
@@ -111,6 +110,7 @@ def test_batch_step_equals_vmapped_step_across_a_reset(compiled_by_task):
     env = c.env
     batch_step = jax.jit(env.batch_step)
     actions = jax.random.uniform(jax.random.key(6), (9, 4, env.action_size), minval=-1, maxval=1)
+
     def seen(s):  # what an agent sees, then the episode bookkeeping
         return (s.obs, s.info["final_obs"], s.reward, s.data.qpos, s.data.qvel), (s.done, s.info["step"],
                                                                                     s.metrics["episodes"])
