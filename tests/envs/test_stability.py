@@ -9,12 +9,16 @@ images checked every step, DR dynamics and visual together) runs on an accelerat
     VTJAX_STRESS_IMAGES=1 pytest tests/envs/test_stability.py
 """
 
+import copy
 import os
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
+from jax.extend import core as jcore
+from mujoco import mjx
 
 import vtjax
 from vtjax.envs import panda, scenes
@@ -58,3 +62,45 @@ def test_random_actions_under_dr_dynamics_stay_finite_and_above_table(task):
     ends = np.arange(HORIZON - 1, steps, HORIZON)
     np.testing.assert_array_equal(done[ends], N_ENVS)
     assert done.sum() == N_ENVS * EPISODES
+
+
+def _cholesky_scopes(jaxpr, path=""):
+    """The name-stack path of every Cholesky factorisation in `jaxpr`, sub-jaxprs included."""
+    for eqn in jaxpr.eqns:
+        here = f"{path}/{eqn.source_info.name_stack}"
+        if eqn.primitive.name == "cholesky":
+            yield here
+        for param in eqn.params.values():
+            for sub in param if isinstance(param, (tuple, list)) else (param,):
+                if isinstance(sub, jcore.ClosedJaxpr):
+                    sub = sub.jaxpr
+                if isinstance(sub, jcore.Jaxpr):
+                    yield from _cholesky_scopes(sub, f"{here}/{eqn.params.get('name', eqn.primitive.name)}")
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the CPU mass-matrix layout")
+def test_cpu_step_has_no_concurrent_lapack_factorisations():
+    """The hang this layout avoids (vtjax.envs.base.mass_matrix_layout): with a dense mass matrix,
+    MJX's forward pass and its Euler damping solve each run a batched LAPACK Cholesky that does
+    not wait for the other, and jaxlib 0.10 deadlocks when two run at once on a 2-thread pool.
+    On CPU the env's model is sparse, so every Cholesky left is the Newton solver's, which waits
+    for the controls (and they for the OSC's inverses): one chain."""
+    import copy
+
+    import mujoco
+    from mujoco import mjx
+
+    env = vtjax.make("tactile_lift")
+    assert env.mj_model.opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
+    states = jax.eval_shape(jax.vmap(env.reset), jax.random.split(jax.random.key(0), 2))
+    actions = jax.ShapeDtypeStruct((2, env.action_size), jnp.float32)
+    scopes = list(_cholesky_scopes(jax.make_jaxpr(jax.vmap(env.advance))(states, actions).jaxpr))
+    assert scopes and all("/solve/" in s for s in scopes), scopes
+
+    # The same search finds the mass-matrix factorisations of the dense layout.
+    dense = copy.deepcopy(env.mj_model)
+    dense.opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
+    model = mjx.put_model(dense)
+    data = jax.eval_shape(lambda: jax.vmap(lambda _: mjx.make_data(model))(jnp.arange(2)))
+    dense_scopes = list(_cholesky_scopes(jax.make_jaxpr(jax.vmap(lambda d: mjx.step(model, d)))(data).jaxpr))
+    assert [s for s in dense_scopes if "/solve/" not in s], dense_scopes
