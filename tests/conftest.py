@@ -11,7 +11,20 @@ import pytest
 
 # A per-user cache outside the checkout, so a fresh clone on the same machine (CI) reuses it.
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "vtjax" / "jax"))
-os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def _headless_gl() -> str:
+    """MuJoCo's headless GL backend for the renderer-oracle tests: EGL, else OSMesa, else none
+    (an image without libEGL, like the GPU machines', then still imports mujoco)."""
+    import ctypes.util
+
+    for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
+        if ctypes.util.find_library(lib):
+            return backend
+    return "disable"
+
+
+os.environ.setdefault("MUJOCO_GL", _headless_gl())
 
 import vtjax  # noqa: E402,F401  (sets XLA_FLAGS before the backend starts)
 import jax  # noqa: E402
