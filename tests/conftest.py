@@ -36,7 +36,7 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 # --- Two tiers --------------------------------------------------------------------------
 # `pytest tests` (the README's command, and CI's) runs the quick tier: every unit and oracle
-# test at tiny sizes, 30 minutes on 2 cores from a cold compilation cache (measured). Tests
+# test at tiny sizes, 30-39 minutes on 2 cores from a cold compilation cache (measured). Tests
 # marked `slow` (learning on CPU, kill-and-resume of real runs, the sharded 4-device programs,
 # ...) each compile and run for minutes; they run with `--full` (or VTJAX_FULL_TESTS=1), which
 # also grows the stress rollouts to full size (tests/envs/test_stability.py): about 70 minutes
