@@ -85,11 +85,6 @@ def test_cpu_step_has_no_concurrent_lapack_factorisations():
     not wait for the other, and jaxlib 0.10 deadlocks when two run at once on a 2-thread pool.
     On CPU the env's model is sparse, so every Cholesky left is the Newton solver's, which waits
     for the controls (and they for the OSC's inverses): one chain."""
-    import copy
-
-    import mujoco
-    from mujoco import mjx
-
     env = vtjax.make("tactile_lift")
     assert env.mj_model.opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
     states = jax.eval_shape(jax.vmap(env.reset), jax.random.split(jax.random.key(0), 2))
