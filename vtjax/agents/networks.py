@@ -25,6 +25,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from vtjax.agents.conv import conv2d
 from vtjax.agents.gate import tactile_gate
 
 CONV_INIT = nn.initializers.orthogonal(math.sqrt(2.0))  # ReLU gain
@@ -56,6 +57,7 @@ class Encoder(nn.Module):
                 padding="VALID",
                 kernel_init=CONV_INIT,
                 bias_init=nn.initializers.zeros,
+                conv_general_dilated=conv2d,  # gradient stays fast inside scans on CPU (conv.py)
                 name=f"conv{i}",
             )(x)
             x = nn.relu(x)
