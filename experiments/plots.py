@@ -121,10 +121,10 @@ def learning_curves(runs: list[Run], out: pathlib.Path, band: str, dpi: int, kin
             band_text += "; one seed: ± std over its episodes"
         if kind == "return":
             ax.set(xlabel="agent steps", ylabel="evaluation return", title=f"{TASK_LABELS.get(task, task)}: "
-                   f"evaluation return (mean, {band_text}; dashed: paper at 500k)")
+                   f"evaluation return\n(mean, {band_text}; dashed: paper at 500k)")
         else:
             ax.set(xlabel="agent steps", ylabel="tactile contact steps per episode",
-                   title=f"{TASK_LABELS.get(task, task)}: tactile contacts per training episode ({band_text})")
+                   title=f"{TASK_LABELS.get(task, task)}: tactile contacts per training episode\n({band_text})")
         ax.title.set_fontsize(8)
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
