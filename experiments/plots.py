@@ -17,7 +17,9 @@ Writes into --out (default: the single PATH given, else the current folder):
 
 PATHs may be run folders or folders holding them (searched recursively). Run folders of
 experiments/run.py (metrics.jsonl, seed_N/) and of experiments/learning_curve.py (metrics.csv,
-eval.json with every evaluation) both work. Exit status: 0 done, 2 bad input (nothing written).
+eval.json with every evaluation) both work; learning_curve.py folders of one experiment that
+differ only in --seed count as one run of several seeds. Exit status: 0 done, 2 bad input
+(nothing written).
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from runfolders import PROTOCOL_LABELS, PROTOCOLS, TASK_LABELS, Run, find_runs  # noqa: E402
+from runfolders import PROTOCOL_LABELS, PROTOCOLS, TASK_LABELS, Run, find_runs, merge_seeds  # noqa: E402
 
 PROG = "plots.py"
 BANDS = ("minmax", "std")
@@ -190,10 +192,11 @@ def _run(argv) -> int:
     for path in args.paths:
         if not path.is_dir():
             raise UsageError(f"no folder {path}")
-        found = find_runs(path)
+        found = find_runs(path, merge=False)
         if not found:
             raise UsageError(f"no run folder (a config.json of experiments/run.py or learning_curve.py) under {path}")
         runs += [r for r in found if r.path not in {x.path for x in runs}]
+    runs = merge_seeds(runs)  # one-seed results folders of one experiment, across all PATHs
     out = args.out if args.out is not None else (args.paths[0] if len(args.paths) == 1 else pathlib.Path("."))
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} is not a folder")

@@ -16,6 +16,9 @@ Two layouts are recognised:
   eval_return / eval_return_std / eval_contacts columns, and eval.json, a list of every
   evaluation {"step", "return": [...], "success": [...], "contacts": [...]}, and protocol.json
   (the final agent of its one seed under Same, DR Dynamics and DR Visual) when it ran them.
+  One folder holds one seed; `find_runs` joins the folders of one experiment that differ only
+  in the seed into one run of several seeds (`run.seed_dirs` lists them): its Training row is
+  every seed's last evaluation, its Same / DR rows the best seed's protocol.json.
 
 Table I columns (the paper's, left to right) are named by (sensors, agent variant, train DR);
 `column_of` maps a run to its column key, or None for a combination the table has no column for.
@@ -133,6 +136,7 @@ class Run:
     seeds: tuple[int, ...]
     horizon: int | None
     config: dict
+    folders: tuple[pathlib.Path, ...] = ()  # results layout, several seeds: one folder per seed
 
     @property
     def column(self) -> str | None:
@@ -147,7 +151,7 @@ class Run:
     def seed_dirs(self) -> list[pathlib.Path]:
         if self.layout == "run" and len(self.seeds) > 1:
             return [self.path / f"seed_{s}" for s in self.seeds]
-        return [self.path]
+        return list(self.folders) or [self.path]
 
     @property
     def evaluation(self) -> dict | None:
@@ -159,10 +163,22 @@ class Run:
         return self._results_evaluation() if self.layout == "results" else None
 
     def _results_evaluation(self) -> dict | None:
-        proto = _read_json(self.path / PROTOCOL_FILE)
-        if not isinstance(proto, dict):
+        """All seeds' last evaluations as the Training row; the Same / DR rows from the
+        protocol.json of the best seed (highest mean return in its last evaluation) among the
+        seeds that have one."""
+        per_seed = {}  # seed -> (last evaluation's returns, its step, protocol.json or None)
+        for seed, folder in zip(self.seeds, self.seed_dirs):
+            evals = _read_json(folder / EVAL_FILE)
+            last = evals[-1] if isinstance(evals, list) and evals and isinstance(evals[-1], dict) else {}
+            ret = [float(x) for x in last.get("return") or []]
+            proto = _read_json(folder / PROTOCOL_FILE)
+            per_seed[seed] = (ret, last.get("step"), proto if isinstance(proto, dict) else None)
+        with_protocol = [s for s, (_, _, proto) in per_seed.items() if proto is not None]
+        if not with_protocol:
             return None
-        seed, step = proto.get("seed", self.seeds[0]), proto.get("step")
+        best = max(with_protocol, key=lambda s: _mean(per_seed[s][0]) if per_seed[s][0] else -math.inf)
+        proto = per_seed[best][2]
+        seed, step = proto.get("seed", best), proto.get("step")
         protocols = {}
         for p in PROTOCOLS:
             v = proto.get(p)
@@ -172,16 +188,14 @@ class Run:
                                 "return_std": float(v.get("std") or 0.0), "success_rate": v.get("success_rate"),
                                 "contacts_mean": v.get("contacts_mean"),
                                 "per_episode": {k: v[k] for k in ("return", "success", "contacts") if k in v}}
-        finals = self.final_evaluations()
-        training, seeds = None, {}
-        if finals and finals[-1].get("return"):
-            ret = [float(x) for x in finals[-1]["return"]]
-            mean = sum(ret) / len(ret)
-            std = math.sqrt(sum((x - mean) ** 2 for x in ret) / len(ret))
-            training = {"seeds": [seed], "episodes": len(ret), "episodes_per_seed": len(ret), "return_mean": mean,
-                        "return_std": std, "success_rate": None}
-            seeds = {str(seed): {"step": finals[-1].get("step"), "episodes": len(ret), "return_mean": mean,
-                                 "return_std": std}}
+        seeds = {str(s): {"step": st, "episodes": len(ret), "return_mean": _mean(ret), "return_std": _std(ret)}
+                 for s, (ret, st, _) in per_seed.items() if ret}
+        every = [x for ret, _, _ in per_seed.values() for x in ret]
+        training = None
+        if every:
+            training = {"seeds": [s for s, (ret, _, _) in per_seed.items() if ret], "episodes": len(every),
+                        "episodes_per_seed": len(per_seed[best][0]), "return_mean": _mean(every),
+                        "return_std": _std(every), "success_rate": None}
         return {"source": PROTOCOL_FILE, "task": self.task, "agent": self.variant, "training": training,
                 "seeds": seeds, "best_seed": seed, "best_step": step, "protocols": protocols}
 
@@ -242,6 +256,15 @@ class Run:
         return out
 
 
+def _mean(values) -> float:
+    return sum(values) / len(values)
+
+
+def _std(values) -> float:
+    mean = _mean(values)
+    return math.sqrt(sum((x - mean) ** 2 for x in values) / len(values))
+
+
 def _metrics_rows(folder: pathlib.Path) -> list[dict]:
     jsonl = folder / "metrics.jsonl"
     if jsonl.is_file():
@@ -287,9 +310,10 @@ def read_run(path: str | pathlib.Path) -> Run | None:
     return None
 
 
-def find_runs(root: str | pathlib.Path) -> list[Run]:
+def find_runs(root: str | pathlib.Path, merge: bool = True) -> list[Run]:
     """Every run folder at or under `root`, sorted by path; a run's own subfolders (seed_N,
-    checkpoints) are not searched."""
+    checkpoints) are not searched. With `merge`, one-seed results folders of one experiment
+    become one run (`merge_seeds`)."""
     root = pathlib.Path(root)
     found = []
 
@@ -307,4 +331,33 @@ def find_runs(root: str | pathlib.Path) -> list[Run]:
 
     if root.is_dir():
         walk(root)
-    return found
+    return merge_seeds(found) if merge else found
+
+
+def _same_experiment(run: Run) -> tuple:
+    cfg = run.config
+    return (run.task, run.variant, run.sensors, run.train_dr, run.steps, run.horizon,
+            *(cfg.get(k) for k in ("num_envs", "chunk_steps", "eval_every", "eval_episodes", "protocol_episodes")))
+
+
+def merge_seeds(runs: list[Run]) -> list[Run]:
+    """learning_curve.py runs one seed per folder: folders of one experiment (the same task,
+    variant, sensors, training DR, steps and loop settings) with different seeds become one run
+    of several seeds, placed where its first folder was. A group in which a seed repeats is left
+    as separate runs."""
+    groups: dict[tuple, list[Run]] = {}
+    for run in runs:
+        if run.layout == "results":
+            groups.setdefault(_same_experiment(run), []).append(run)
+    merged, placed = [], set()
+    for run in runs:
+        group = groups.get(_same_experiment(run)) if run.layout == "results" else None
+        seeds = [s for r in group or () for s in r.seeds]
+        if not group or len(group) == 1 or len(set(seeds)) != len(seeds):
+            merged.append(run)
+        elif id(group) not in placed:
+            placed.add(id(group))
+            group = sorted(group, key=lambda r: r.seeds)
+            merged.append(dataclasses.replace(group[0], seeds=tuple(s for r in group for s in r.seeds),
+                                              folders=tuple(r.path for r in group)))
+    return merged

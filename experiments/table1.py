@@ -11,8 +11,10 @@ column (the paper's twelve, `--columns` lists their keys). Rows, per task: "Trai
 seeds x 5 episodes, mean ± std over every episode) and the best seed x 10 episodes in Same,
 DR Dynamics and DR Visual, all from the run's evaluation.json (experiments/evaluate.py).
 Each row has a "vtjax" line and a "paper" line. A cell without a run or an evaluation is
-"—", with a note that says why; a results-layout run without evaluation.json fills only the
-Training row, from its last evaluation (one seed), and says so. When several runs fit one cell,
+"—", with a note that says why. A results-layout run (experiments/learning_curve.py: one folder
+per seed; folders of one experiment that differ only in the seed form one run) fills the
+Training row from each seed's last evaluation in eval.json and the Same / DR rows from the
+protocol.json of its best seed, when there is one, and says so. When several runs fit one cell,
 the one with the most training steps (then seeds, then the newest) is used.
 
 --run launches, for each requested cell without a run, `run.py --task T --agent V --sensors S
@@ -206,9 +208,17 @@ def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
                                            "success_rate": v.get("success_rate"), "run": str(run.path),
                                            "best_seed": v.get("seed")}
             if run.layout == "results":
-                notes.append(f"{where}: {run.path} (experiments/learning_curve.py), 1 seed at step "
-                             f"{evaluation.get('best_step') or '/'.join(map(str, steps))}: Training row from its last "
-                             "evaluation in eval.json, Same/DR rows from protocol.json (that seed, no best-seed choice)")
+                folders = ", ".join(str(d) for d in run.seed_dirs)
+                if len(run.seed_dirs) == 1:
+                    notes.append(f"{where}: {folders} (experiments/learning_curve.py), 1 seed at step "
+                                 f"{evaluation.get('best_step') or '/'.join(map(str, steps))}: Training row from its "
+                                 "last evaluation in eval.json, Same/DR rows from protocol.json (that seed, no "
+                                 "best-seed choice)")
+                else:
+                    notes.append(f"{where}: {folders} (experiments/learning_curve.py, one folder per seed), "
+                                 f"{n_seeds} seeds at step {'/'.join(map(str, steps))}: Training row from each "
+                                 "seed's last evaluation in eval.json, Same/DR rows from the protocol.json of the "
+                                 f"best seed ({evaluation.get('best_seed')}, highest last evaluation)")
             else:
                 notes.append(f"{where}: {run.path}, {n_seeds} seed(s) at step {'/'.join(map(str, steps))} "
                              f"(paper: 5 seeds at 500000), best seed {evaluation.get('best_seed')}")

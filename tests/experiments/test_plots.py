@@ -61,7 +61,7 @@ def test_plots_of_the_results_layout(tmp_path):
         _png(p)
     assert snapshot(results) == before
     runs = plots.find_runs(results)
-    assert sorted(r.column for r in runs) == ["vtp_mp", "vtp_tac_gate"]
+    assert sorted(r.column for r in runs) == ["tp_mp", "vp_mp", "vtp_mp", "vtp_tac_gate"]
     assert all(len(r.curves()[0].eval_steps) == 11 for r in runs)
 
 
@@ -88,3 +88,25 @@ def test_bad_input_is_refused_and_writes_nothing(evaluated_run, tmp_path):
     assert_usage_error(plots.main, [root, "--band", "wide", "--out", out], "plots.py", "'wide'", "minmax, std",
                        folder=root)
     assert not out.exists()
+
+
+def test_results_folders_of_one_experiment_and_two_seeds_plot_as_one_run(tmp_path):
+    import json
+    import shutil
+
+    src = ROOT / "experiments/results/tactile_reach/mp_drqv2"
+    for seed, name in ((0, "mp_drqv2"), (1, "mp_drqv2_seed1")):
+        shutil.copytree(src, tmp_path / name)
+        config = json.loads((tmp_path / name / "config.json").read_text())
+        (tmp_path / name / "config.json").write_text(json.dumps({**config, "seed": seed}))
+    (run,) = plots.find_runs(tmp_path)
+    assert run.seeds == (0, 1) and run.seed_dirs == [tmp_path / "mp_drqv2", tmp_path / "mp_drqv2_seed1"]
+    assert len(run.curves()) == 2
+    # Another experiment (other steps) is not joined to them.
+    shutil.copytree(src, tmp_path / "short")
+    config = json.loads((tmp_path / "short" / "config.json").read_text())
+    (tmp_path / "short" / "config.json").write_text(json.dumps({**config, "seed": 2, "steps": 50000}))
+    assert sorted(r.seeds for r in plots.find_runs(tmp_path)) == [(0, 1), (2,)]
+    rc, out, err = call(plots.main, [tmp_path, "--out", tmp_path / "fig"])
+    assert rc == 0, err
+    _png(tmp_path / "fig" / "learning_curves_tactile_reach.png")

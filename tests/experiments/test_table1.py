@@ -101,6 +101,45 @@ def test_results_layout_with_protocol_json_fills_the_protocol_rows(tmp_path):
     assert not any(r[1] == "DR Dynamics" for r in rows)  # neither we nor the paper have it for TactileReach
 
 
+def _seed_folder(src, dst, seed, last_return, same_mean):
+    """A copy of a learning_curve.py folder as seed `seed`, with its last evaluation's returns
+    and a protocol.json whose Same mean is `same_mean`."""
+    shutil.copytree(src, dst)
+    config = json.loads((dst / "config.json").read_text())
+    (dst / "config.json").write_text(json.dumps({**config, "seed": seed}))
+    evals = json.loads((dst / "eval.json").read_text())
+    evals[-1]["return"] = last_return
+    (dst / "eval.json").write_text(json.dumps(evals))
+    per = {"return": [same_mean] * 2, "success": [0.0, 0.0], "contacts": [0.0, 0.0]}
+    (dst / "protocol.json").write_text(json.dumps({
+        "same": {"mean": same_mean, "std": 0.0, "success_rate": 0.0, "contacts_mean": 0.0, "episodes": 2, **per},
+        "step": 100000, "seed": seed, "wall_s": 1.0}))
+
+
+def test_results_folders_of_several_seeds_form_one_run(tmp_path):
+    src = ROOT / "experiments/results/tactile_reach/mp_drqv2"
+    root = tmp_path / "results"
+    _seed_folder(src, root / "mp_drqv2", 0, [10.0, 30.0], 111.0)
+    _seed_folder(src, root / "mp_drqv2_seed1", 1, [50.0, 70.0], 222.0)  # the better seed
+    rc, out, err = call(table1.main, [root, "--tasks", "tactile_reach", "--columns", "vtp_mp", "--out", tmp_path / "t"])
+    assert rc == 0, err
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in out.splitlines() if line.startswith("| ")]
+    col = rows[0].index("VTP MP")
+    training = next(r for r in rows if r[1].startswith("Training") and r[2] == "vtjax")
+    same = next(r for r in rows if r[1] == "Same" and r[2] == "vtjax")
+    assert training[col] == _fmt(40.0, 22.360679774997898)  # all 4 episodes of both seeds
+    assert same[col] == "222 ± 0"  # the best seed's protocol
+    assert "2 seeds" in out and "best seed (1" in out
+    long = list(csv.DictReader((tmp_path / "t_long.csv").open()))
+    assert {r["seeds"] for r in long if r["evaluation"] == "training" and r["column"] == "vtp_mp"} == {"2"}
+
+    # A repeated seed is not merged: the two folders stay separate runs and one is chosen.
+    _seed_folder(src, root / "mp_drqv2_again", 1, [0.0, 0.0], 5.0)
+    rc, out, err = call(table1.main, [root, "--tasks", "tactile_reach", "--columns", "vtp_mp", "--out", tmp_path / "u"])
+    assert rc == 0, err
+    assert "2 seeds" not in out
+
+
 def test_dry_run_prints_the_commands_and_runs_nothing(evaluated_run, tmp_path):
     root = tmp_path / "root"
     root.mkdir()
