@@ -176,7 +176,7 @@ class Run:
         with_protocol = [s for s, (_, _, proto) in per_seed.items() if proto is not None]
         if not with_protocol:
             return None
-        best = max(with_protocol, key=lambda s: _mean(per_seed[s][0]) if per_seed[s][0] else -math.inf)
+        best = max(with_protocol, key=lambda s: mean_and_std(per_seed[s][0])[0] if per_seed[s][0] else -math.inf)
         proto = per_seed[best][2]
         seed, step = proto.get("seed", best), proto.get("step")
         protocols = {}
@@ -188,14 +188,18 @@ class Run:
                                 "return_std": float(v.get("std") or 0.0), "success_rate": v.get("success_rate"),
                                 "contacts_mean": v.get("contacts_mean"),
                                 "per_episode": {k: v[k] for k in ("return", "success", "contacts") if k in v}}
-        seeds = {str(s): {"step": st, "episodes": len(ret), "return_mean": _mean(ret), "return_std": _std(ret)}
-                 for s, (ret, st, _) in per_seed.items() if ret}
+        seeds = {}
+        for s, (ret, st, _) in per_seed.items():
+            if ret:
+                mean, std = mean_and_std(ret)
+                seeds[str(s)] = {"step": st, "episodes": len(ret), "return_mean": mean, "return_std": std}
         every = [x for ret, _, _ in per_seed.values() for x in ret]
         training = None
         if every:
+            mean, std = mean_and_std(every)
             training = {"seeds": [s for s, (ret, _, _) in per_seed.items() if ret], "episodes": len(every),
-                        "episodes_per_seed": len(per_seed[best][0]), "return_mean": _mean(every),
-                        "return_std": _std(every), "success_rate": None}
+                        "episodes_per_seed": len(per_seed[best][0]), "return_mean": mean,
+                        "return_std": std, "success_rate": None}
         return {"source": PROTOCOL_FILE, "task": self.task, "agent": self.variant, "training": training,
                 "seeds": seeds, "best_seed": seed, "best_step": step, "protocols": protocols}
 
@@ -237,9 +241,9 @@ class Run:
                 if isinstance(e, dict) and "step" in e and e.get("return"):
                     ret = [float(x) for x in e["return"]]
                     c.eval_steps.append(float(e["step"]))
-                    c.eval_return.append(sum(ret) / len(ret))
-                    mean = sum(ret) / len(ret)
-                    c.eval_return_std.append(math.sqrt(sum((x - mean) ** 2 for x in ret) / len(ret)))
+                    mean, std = mean_and_std(ret)
+                    c.eval_return.append(mean)
+                    c.eval_return_std.append(std)
                     con = e.get("contacts") or []
                     c.eval_contacts.append(sum(con) / len(con) if con else None)
         return c
@@ -256,13 +260,10 @@ class Run:
         return out
 
 
-def _mean(values) -> float:
-    return sum(values) / len(values)
-
-
-def _std(values) -> float:
-    mean = _mean(values)
-    return math.sqrt(sum((x - mean) ** 2 for x in values) / len(values))
+def mean_and_std(values) -> tuple[float, float]:
+    """Mean and population standard deviation (numpy's default) of a non-empty sequence."""
+    mean = sum(values) / len(values)
+    return mean, math.sqrt(sum((x - mean) ** 2 for x in values) / len(values))
 
 
 def _metrics_rows(folder: pathlib.Path) -> list[dict]:

@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import math
 import os
 import pathlib
 import shlex
@@ -40,7 +39,7 @@ HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 from runfolders import (COLUMN_BY_KEY, COLUMNS, EVALUATION_FILE, PROTOCOL_LABELS, TASK_LABELS, Run,  # noqa: E402
-                        find_runs)
+                        find_runs, mean_and_std)
 
 PROG = "table1.py"
 TASKS = ("tactile_reach", "door", "tactile_lift")
@@ -230,8 +229,7 @@ def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
             finals = run.final_evaluations()
             if finals and finals[0].get("return"):
                 ret = [float(x) for f in finals for x in f["return"]]
-                mean = sum(ret) / len(ret)
-                std = math.sqrt(sum((x - mean) ** 2 for x in ret) / len(ret))
+                mean, std = mean_and_std(ret)
                 cells[task, "training", col] = {"mean": mean, "std": std, "episodes": len(ret), "seeds": len(finals),
                                                 "steps": str(finals[0].get("step")), "success_rate": None,
                                                 "run": str(run.path)}

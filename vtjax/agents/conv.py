@@ -61,17 +61,13 @@ def conv2d(lhs, rhs, window_strides, padding, lhs_dilation=None, rhs_dilation=No
     return _conv(tuple(int(s) for s in window_strides), precision, lhs, rhs)
 
 
-def _forward(strides, precision, x, w):
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1))
+def _conv(strides, precision, x, w):
     return lax.conv_general_dilated(x, w, strides, "VALID", dimension_numbers=_DN, precision=precision)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1))
-def _conv(strides, precision, x, w):
-    return _forward(strides, precision, x, w)
-
-
 def _conv_fwd(strides, precision, x, w):
-    return _forward(strides, precision, x, w), (x, w)
+    return _conv(strides, precision, x, w), (x, w)
 
 
 def _conv_bwd(strides, precision, residuals, dy):
