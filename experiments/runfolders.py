@@ -201,7 +201,8 @@ class Run:
                         "episodes_per_seed": len(per_seed[best][0]), "return_mean": mean,
                         "return_std": std, "success_rate": None}
         return {"source": PROTOCOL_FILE, "task": self.task, "agent": self.variant, "training": training,
-                "seeds": seeds, "best_seed": seed, "best_step": step, "protocols": protocols}
+                "seeds": seeds, "best_seed": seed, "best_step": step, "protocols": protocols,
+                "protocol_seeds": sorted(with_protocol)}
 
     def curves(self) -> list[Curve]:
         """One Curve per seed that has metrics."""
@@ -336,9 +337,12 @@ def find_runs(root: str | pathlib.Path, merge: bool = True) -> list[Run]:
 
 
 def _same_experiment(run: Run) -> tuple:
+    """What makes two seed folders one experiment: everything that shapes training and its
+    evaluations. Not --protocol-episodes: it only sets the final agent's protocol.json, and
+    folders from before it existed have neither it nor protocol.json."""
     cfg = run.config
     return (run.task, run.variant, run.sensors, run.train_dr, run.steps, run.horizon,
-            *(cfg.get(k) for k in ("num_envs", "chunk_steps", "eval_every", "eval_episodes", "protocol_episodes")))
+            *(cfg.get(k) for k in ("num_envs", "chunk_steps", "eval_every", "eval_episodes")))
 
 
 def merge_seeds(runs: list[Run]) -> list[Run]:

@@ -214,10 +214,14 @@ def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
                                  "last evaluation in eval.json, Same/DR rows from protocol.json (that seed, no "
                                  "best-seed choice)")
                 else:
+                    with_protocol = evaluation.get("protocol_seeds") or []
+                    among = "" if len(with_protocol) >= len(run.seeds) else (
+                        " among the seeds with a protocol.json: " + ", ".join(map(str, with_protocol)) + "; "
+                        + ", ".join(str(s) for s in run.seeds if s not in with_protocol) + " without one")
                     notes.append(f"{where}: {folders} (experiments/learning_curve.py, one folder per seed), "
                                  f"{n_seeds} seeds at step {'/'.join(map(str, steps))}: Training row from each "
                                  "seed's last evaluation in eval.json, Same/DR rows from the protocol.json of the "
-                                 f"best seed ({evaluation.get('best_seed')}, highest last evaluation)")
+                                 f"best seed ({evaluation.get('best_seed')}, highest last evaluation{among})")
             else:
                 notes.append(f"{where}: {run.path}, {n_seeds} seed(s) at step {'/'.join(map(str, steps))} "
                              f"(paper: 5 seeds at 500000), best seed {evaluation.get('best_seed')}")

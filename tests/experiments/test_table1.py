@@ -6,6 +6,7 @@ import csv
 import json
 import shutil
 
+import numpy as np
 import pytest
 
 from .conftest import EVAL_TINY, assert_usage_error, call, load_script, snapshot, ROOT
@@ -75,7 +76,6 @@ def test_results_layout_fills_the_training_row(tmp_path):
     row = next(line for line in out.splitlines() if line.startswith("| TactileReach"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     evals = json.loads((ROOT / "experiments/results/tactile_reach/mp_drqv2/eval.json").read_text())
-    import numpy as np
 
     last = evals[-1]["return"]
     assert _fmt(float(np.mean(last)), float(np.std(last))) in cells
@@ -132,6 +132,28 @@ def test_results_folders_of_several_seeds_form_one_run(tmp_path):
     assert "2 seeds" in out and "best seed (1" in out
     long = list(csv.DictReader((tmp_path / "t_long.csv").open()))
     assert {r["seeds"] for r in long if r["evaluation"] == "training" and r["column"] == "vtp_mp"} == {"2"}
+
+    # A folder from before --protocol-episodes (no such key, no protocol.json) is the same
+    # experiment: it joins the Training row, and the Same row comes from the best seed that has
+    # a protocol.json, which the note says.
+    old = root / "mp_drqv2_seed2"
+    _seed_folder(src, old, 2, [90.0, 90.0], 0.0)
+    (old / "protocol.json").unlink()
+    config = json.loads((old / "config.json").read_text())
+    config.pop("protocol_episodes", None)
+    (old / "config.json").write_text(json.dumps(config))
+    (root / "mp_drqv2" / "config.json").write_text(json.dumps(
+        {**json.loads((root / "mp_drqv2" / "config.json").read_text()), "protocol_episodes": 10}))
+    rc, out, err = call(table1.main, [root, "--tasks", "tactile_reach", "--columns", "vtp_mp", "--out", tmp_path / "v"])
+    assert rc == 0, err
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in out.splitlines() if line.startswith("| ")]
+    training = next(r for r in rows if r[1].startswith("Training") and r[2] == "vtjax")
+    same = next(r for r in rows if r[1] == "Same" and r[2] == "vtjax")
+    every = [10.0, 30.0, 50.0, 70.0, 90.0, 90.0]
+    assert training[col] == _fmt(float(np.mean(every)), float(np.std(every)))
+    assert same[col] == "222 ± 0"
+    assert "3 seeds" in out and "among the seeds with a protocol.json: 0, 1; 2 without one" in out
+    shutil.rmtree(old)
 
     # A repeated seed is not merged: the two folders stay separate runs and one is chosen.
     _seed_folder(src, root / "mp_drqv2_again", 1, [0.0, 0.0], 5.0)
