@@ -85,3 +85,20 @@ def test_encoder_gradient_in_a_scan_stays_canonical_on_cpu():
     forms = _conv_forms(run, params)
     # 4 forward convolutions, 4 weight gradients, 3 input gradients (none for the images).
     assert forms == {CANONICAL: 11}, forms
+
+
+def _stablehlo_convs(fn, platform, *args) -> collections.Counter:
+    text = jax.jit(fn).trace(*args).lower(lowering_platforms=(platform,)).as_text()
+    return collections.Counter(re.findall(r"stablehlo\.convolution.*?dim_numbers = (\[[^\]]*\]x\[[^\]]*\]->\[[^\]]*\])", text))
+
+
+def test_the_branch_follows_the_platform_compiled_for_not_the_default_backend():
+    # Lowered here (a CPU machine) for a GPU, conv2d's gradient in a scan is lax's own: the same
+    # convolutions in the same forms. Lowered for CPU it is the loop-safe one, which differs.
+    x = jnp.ones((4, 11, 11, 6))
+    w = jnp.ones((3, 3, 6, 8))
+    ours = _in_scan(jax.grad(_loss(conv2d, 2), argnums=(0, 1)))
+    theirs = _in_scan(jax.grad(_loss(jax.lax.conv_general_dilated, 2), argnums=(0, 1)))
+    on_gpu = _stablehlo_convs(ours, "cuda", x, w)
+    assert on_gpu == _stablehlo_convs(theirs, "cuda", x, w) and sum(on_gpu.values()) == 3, on_gpu
+    assert _stablehlo_convs(ours, "cpu", x, w) != _stablehlo_convs(theirs, "cpu", x, w)

@@ -13,8 +13,9 @@ scan ran for minutes.
 convolutions of explicitly transposed operands (the weight gradient as a convolution over the
 batch axis, the input gradient as a full convolution with the flipped kernel), so they stay
 fast inside loops (86 ms per call in the same scan). Values equal `lax.conv_general_dilated`'s
-own gradient (tested). On other backends (GPU: cuDNN) `conv2d` is `lax.conv_general_dilated`
-with its own gradient, unchanged.
+own gradient (tested). Compiled for any other platform (GPU: cuDNN) `conv2d` is
+`lax.conv_general_dilated` with its own gradient, unchanged; the choice follows the platform a
+computation is compiled for (`lax.platform_dependent`), not the default backend.
 
 Its signature is `lax.conv_general_dilated`'s, so flax takes it as
 ``nn.Conv(..., conv_general_dilated=conv2d)``; anything but NHWC/HWIO, zero padding and no
@@ -47,18 +48,22 @@ def conv2d(lhs, rhs, window_strides, padding, lhs_dilation=None, rhs_dilation=No
            preferred_element_type=None):
     """`lax.conv_general_dilated` with a loop-safe gradient on CPU (see the module docstring)."""
     plain = functools.partial(
-        lax.conv_general_dilated, lhs, rhs, window_strides, padding, lhs_dilation=lhs_dilation,
+        lax.conv_general_dilated, window_strides=window_strides, padding=padding, lhs_dilation=lhs_dilation,
         rhs_dilation=rhs_dilation, dimension_numbers=dimension_numbers,
         feature_group_count=feature_group_count, batch_group_count=batch_group_count,
         precision=precision, preferred_element_type=preferred_element_type)
-    if jax.default_backend() != "cpu" or lhs.ndim != 4 or rhs.ndim != 4:
-        return plain()
+    if lhs.ndim != 4 or rhs.ndim != 4:
+        return plain(lhs, rhs)
     nhwc = lax.conv_dimension_numbers(lhs.shape, rhs.shape, _DN)
     given = lax.conv_dimension_numbers(lhs.shape, rhs.shape, dimension_numbers or _DN)
     if (given != nhwc or not _valid(padding) or not _ones(lhs_dilation) or not _ones(rhs_dilation)
             or feature_group_count != 1 or batch_group_count != 1 or preferred_element_type is not None):
-        return plain()
-    return _conv(tuple(int(s) for s in window_strides), precision, lhs, rhs)
+        return plain(lhs, rhs)
+    # The branch is picked when the computation is lowered, for the platform it is compiled for
+    # (not jax.default_backend()): a CPU computation on a GPU machine still gets the loop-safe
+    # gradient, and a GPU one keeps lax's convolution and gradient.
+    loop_safe = functools.partial(_conv, tuple(int(s) for s in window_strides), precision)
+    return lax.platform_dependent(lhs, rhs, cpu=loop_safe, default=plain)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1))
