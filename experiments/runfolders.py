@@ -156,7 +156,8 @@ class Run:
     @property
     def evaluation(self) -> dict | None:
         """evaluation.json; for the results layout without one, the same shape built from its
-        protocol.json (learning_curve.py's final agent under each protocol) and eval.json."""
+        eval.json and, where they exist, its protocol.json (learning_curve.py's final agent under
+        each protocol; without any, `protocols` is empty)."""
         data = _read_json(self.path / EVALUATION_FILE)
         if isinstance(data, dict):
             return data
@@ -165,7 +166,8 @@ class Run:
     def _results_evaluation(self) -> dict | None:
         """All seeds' last evaluations as the Training row; the Same / DR rows from the
         protocol.json of the best seed (highest mean return in its last evaluation) among the
-        seeds that have one."""
+        seeds that have one, none when no seed has one. None: neither an evaluation nor a
+        protocol.json in any seed."""
         per_seed = {}  # seed -> (last evaluation's returns, its step, protocol.json or None)
         for seed, folder in zip(self.seeds, self.seed_dirs):
             evals = _read_json(folder / EVAL_FILE)
@@ -174,10 +176,11 @@ class Run:
             proto = _read_json(folder / PROTOCOL_FILE)
             per_seed[seed] = (ret, last.get("step"), proto if isinstance(proto, dict) else None)
         with_protocol = [s for s, (_, _, proto) in per_seed.items() if proto is not None]
-        if not with_protocol:
+        if not with_protocol and not any(ret for ret, _, _ in per_seed.values()):
             return None
-        best = max(with_protocol, key=lambda s: mean_and_std(per_seed[s][0])[0] if per_seed[s][0] else -math.inf)
-        proto = per_seed[best][2]
+        best = max(with_protocol or per_seed,
+                   key=lambda s: mean_and_std(per_seed[s][0])[0] if per_seed[s][0] else -math.inf)
+        proto = per_seed[best][2] or {}
         seed, step = proto.get("seed", best), proto.get("step")
         protocols = {}
         for p in PROTOCOLS:
@@ -200,7 +203,7 @@ class Run:
             training = {"seeds": [s for s, (ret, _, _) in per_seed.items() if ret], "episodes": len(every),
                         "episodes_per_seed": len(per_seed[best][0]), "return_mean": mean,
                         "return_std": std, "success_rate": None}
-        return {"source": PROTOCOL_FILE, "task": self.task, "agent": self.variant, "training": training,
+        return {"source": PROTOCOL_FILE if with_protocol else EVAL_FILE, "task": self.task, "agent": self.variant, "training": training,
                 "seeds": seeds, "best_seed": seed, "best_step": step, "protocols": protocols,
                 "protocol_seeds": sorted(with_protocol)}
 

@@ -39,7 +39,7 @@ HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 from runfolders import (COLUMN_BY_KEY, COLUMNS, EVALUATION_FILE, PROTOCOL_LABELS, TASK_LABELS, Run,  # noqa: E402
-                        find_runs, mean_and_std)
+                        find_runs)
 
 PROG = "table1.py"
 TASKS = ("tactile_reach", "door", "tactile_lift")
@@ -208,20 +208,23 @@ def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
                                            "best_seed": v.get("seed")}
             if run.layout == "results":
                 folders = ", ".join(str(d) for d in run.seed_dirs)
+                with_protocol = evaluation.get("protocol_seeds") or []
                 if len(run.seed_dirs) == 1:
+                    rows_from = ("Same/DR rows from protocol.json (that seed, no best-seed choice)" if with_protocol
+                                 else "no protocol.json, so no Same/DR rows")
                     notes.append(f"{where}: {folders} (experiments/learning_curve.py), 1 seed at step "
                                  f"{evaluation.get('best_step') or '/'.join(map(str, steps))}: Training row from its "
-                                 "last evaluation in eval.json, Same/DR rows from protocol.json (that seed, no "
-                                 "best-seed choice)")
+                                 f"last evaluation in eval.json, {rows_from}")
                 else:
-                    with_protocol = evaluation.get("protocol_seeds") or []
                     among = "" if len(with_protocol) >= len(run.seeds) else (
                         " among the seeds with a protocol.json: " + ", ".join(map(str, with_protocol)) + "; "
                         + ", ".join(str(s) for s in run.seeds if s not in with_protocol) + " without one")
+                    rows_from = (f"Same/DR rows from the protocol.json of the best seed "
+                                 f"({evaluation.get('best_seed')}, highest last evaluation{among})" if with_protocol
+                                 else "no seed has a protocol.json, so no Same/DR rows")
                     notes.append(f"{where}: {folders} (experiments/learning_curve.py, one folder per seed), "
                                  f"{n_seeds} seeds at step {'/'.join(map(str, steps))}: Training row from each "
-                                 "seed's last evaluation in eval.json, Same/DR rows from the protocol.json of the "
-                                 f"best seed ({evaluation.get('best_seed')}, highest last evaluation{among})")
+                                 f"seed's last evaluation in eval.json, {rows_from}")
             else:
                 notes.append(f"{where}: {run.path}, {n_seeds} seed(s) at step {'/'.join(map(str, steps))} "
                              f"(paper: 5 seeds at 500000), best seed {evaluation.get('best_seed')}")
@@ -230,18 +233,7 @@ def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
                 notes.append(f"{where}: not evaluated under {', '.join(missing)}: python experiments/evaluate.py "
                              f"{run.path} --protocol all")
         elif run.layout == "results":
-            finals = run.final_evaluations()
-            if finals and finals[0].get("return"):
-                ret = [float(x) for f in finals for x in f["return"]]
-                mean, std = mean_and_std(ret)
-                cells[task, "training", col] = {"mean": mean, "std": std, "episodes": len(ret), "seeds": len(finals),
-                                                "steps": str(finals[0].get("step")), "success_rate": None,
-                                                "run": str(run.path)}
-                notes.append(f"{where}: Training row from the last evaluation in {run.path / 'eval.json'} "
-                             f"({len(finals)} seed, {len(ret)} episodes, step {finals[0].get('step')}); no "
-                             "protocol.json, so no Same/DR rows")
-            else:
-                notes.append(f"{where}: {run.path} has no evaluation")
+            notes.append(f"{where}: {run.path} has no evaluation")
         else:
             notes.append(f"{where}: {run.path} not evaluated yet: python experiments/evaluate.py {run.path}")
     return cells, notes, chosen
