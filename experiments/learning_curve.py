@@ -5,6 +5,17 @@ chunk on stdout, results written as they come so a run cut short still leaves it
 
     python experiments/learning_curve.py --task tactile_reach --agent mp_drqv2_tac_gate \\
         --steps 100000 --num-envs 16 --out experiments/results/tactile_reach/mp_drqv2_tac_gate
+
+The folder gets config.json (arguments and the resolved config), metrics.csv (one row per
+chunk), eval.json (every evaluation's episodes), policy.npz (the encoder and actor of the
+newest evaluation, replaced at each one) and, after the last step, protocol.json (the final
+agent under Same, DR Dynamics and DR Visual). A run cut short (a GPU taken back, a time limit)
+still has its policy.npz, and its protocol can then be evaluated anywhere, a CPU included:
+
+    python experiments/learning_curve.py --protocol-of experiments/results/tactile_reach/mp_drqv2_seed1
+
+That writes protocol.json for the policy's step with the same episode keys as the run itself
+would have used. Exit status 2 on bad input, with nothing in an existing folder changed.
 """
 
 from __future__ import annotations
@@ -17,18 +28,26 @@ import sys
 import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import vtjax  # noqa: E402,F401  (CPU XLA flags before jax starts)
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from vtjax.agents import make_config  # noqa: E402
+import run as run_cli  # noqa: E402  (its --set parser)
+from vtjax import checkpoint as ckpt  # noqa: E402
+from vtjax.agents import drqv2, make_config  # noqa: E402
 from vtjax.agents.config import VARIANTS  # noqa: E402
-from vtjax.train import TrainConfig, evaluate, make_train  # noqa: E402
+from vtjax.train import TrainConfig, check_config, evaluate, make_train  # noqa: E402
+
+PROTOCOL_FILE = "protocol.json"
+RESOLVED = "resolved_config"  # config.json's TrainConfig as a dict ("config" would mark a run.py folder)
+PROTOCOL_KEY = 10**9  # the protocol's episodes: fold_in(key(seed), PROTOCOL_KEY)
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="learning_curve.py", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", choices=vtjax.TASKS, default="tactile_reach")
     p.add_argument("--agent", choices=tuple(VARIANTS), default="mp_drqv2")
     p.add_argument("--sensors", default="camera,tactile,proprio")
@@ -38,29 +57,53 @@ def main(argv=None) -> int:
     p.add_argument("--eval-every", type=int, default=10_000)
     p.add_argument("--eval-episodes", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=pathlib.Path, required=True)
+    p.add_argument("--image-size", type=int, default=84, help="camera and tactile image side in pixels (default: 84)")
+    p.add_argument("--horizon", type=int, default=500, help="control steps per episode (default: 500)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one agent or train field, as run.py's --set (e.g. batch_size=64); repeatable")
+    p.add_argument("--out", type=pathlib.Path, help="the run folder (new or empty); required unless --protocol-of")
     p.add_argument("--protocol-episodes", type=int, default=10,
                    help="after training, episodes of the final agent under each evaluation protocol "
                         "(Same, DR Dynamics, DR Visual), written to protocol.json; 0 skips (default: 10)")
+    p.add_argument("--protocol-of", type=pathlib.Path, metavar="RUN_DIR",
+                   help="train nothing: evaluate the protocols of RUN_DIR's policy.npz (a finished or cut-short "
+                        "run of this script) and write RUN_DIR/protocol.json")
     args = p.parse_args(argv)
-    if args.steps <= 0 or args.num_envs <= 0 or args.protocol_episodes < 0:
-        p.error("--steps and --num-envs must be positive, --protocol-episodes not negative")
+    if args.protocol_episodes < 0:
+        p.error(f"--protocol-episodes must not be negative, got {args.protocol_episodes}")
+    if args.protocol_of is not None:
+        if args.protocol_episodes == 0:
+            p.error("--protocol-of needs --protocol-episodes of at least 1")
+        return protocol_of(p, args.protocol_of, args.protocol_episodes)
+    if args.out is None:
+        p.error("--out RUN_DIR is required (or --protocol-of RUN_DIR)")
+    if args.steps <= 0:
+        p.error(f"--steps must be positive, got {args.steps}")
+    try:
+        overrides = run_cli._parse_set(args.set)
+        agent = ckpt.agent_from_dict(overrides["agent"], base=make_config(args.agent, num_train_steps=args.steps))
+        cfg = TrainConfig(task=args.task, sensors=tuple(args.sensors.split(",")), agent=agent,
+                          **{"num_envs": args.num_envs, "chunk_steps": args.chunk_steps, "eval_every": args.eval_every,
+                             "eval_episodes": args.eval_episodes, "seed": args.seed, "image_size": args.image_size,
+                             "horizon": args.horizon, **overrides["train"]})
+        check_config(cfg)
+    except (run_cli.UsageError, ValueError) as e:
+        p.error(str(e))
     if args.out.exists() and any(args.out.iterdir()):
         p.error(f"{args.out} exists and is not empty; choose another --out")
     args.out.mkdir(parents=True, exist_ok=True)
-
-    agent = make_config(args.agent, num_train_steps=args.steps)
-    cfg = TrainConfig(task=args.task, sensors=tuple(args.sensors.split(",")), agent=agent, num_envs=args.num_envs,
-                      chunk_steps=args.chunk_steps, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                      seed=args.seed)
+    resolved = {k: getattr(cfg, k) for k in ("num_envs", "chunk_steps", "eval_every", "eval_episodes", "seed",
+                                              "image_size", "horizon")}  # the flags as --set left them
     (args.out / "config.json").write_text(json.dumps({"argv": sys.argv, "device": str(jax.devices()[0]),
-                                                      "jax": jax.__version__, **vars(args), "out": str(args.out)},
+                                                      "jax": jax.__version__, **vars(args), **resolved,
+                                                      "steps": cfg.steps, "out": str(args.out),
+                                                      RESOLVED: ckpt.config_to_dict(cfg)},
                                                      indent=2, default=str))
     trainer = make_train(cfg)
-    key = jax.random.key(args.seed)
+    key = jax.random.key(cfg.seed)
     ts = trainer.init(key)
     per_chunk = cfg.chunk_steps * cfg.num_envs
-    n_chunks = -(-args.steps // per_chunk)
+    n_chunks = -(-cfg.steps // per_chunk)
     evals = []
     t_start = time.perf_counter()
     with open(args.out / "metrics.csv", "w", newline="") as f:
@@ -75,12 +118,14 @@ def main(argv=None) -> int:
             row = {"step": step, "wall_s": round(time.perf_counter() - t_start, 2), "chunk_s": round(dt, 3),
                    "env_steps_per_s": per_chunk / dt, "updates_per_s": summary["updates"] / dt, **summary}
             if step >= next_eval or i == n_chunks - 1:
-                result = jax.device_get(trainer.evaluate(ts.agent, jax.random.fold_in(key, step)))
+                # the policy alone, as --protocol-of reads it back: the same program, the same numbers
+                result = jax.device_get(trainer.evaluate(drqv2.policy_only(ts.agent), jax.random.fold_in(key, step)))
                 row.update(eval_return=float(np.mean(result["return"])), eval_return_std=float(np.std(result["return"])),
                            eval_success=float(np.mean(result["success"])),
                            eval_contacts=float(np.mean(result["contacts"])))
                 evals.append({"step": step, **{k: np.asarray(v).tolist() for k, v in result.items()}})
                 (args.out / "eval.json").write_text(json.dumps(evals, indent=1))
+                ckpt.save_policy(args.out / ckpt.POLICY_FILE, ts.agent, step)
                 next_eval += cfg.eval_every
             if writer is None:
                 names = list(row) + [k for k in ("eval_return", "eval_return_std", "eval_success", "eval_contacts")
@@ -93,12 +138,50 @@ def main(argv=None) -> int:
                   f"train ret {summary['train_episode_return']:7.2f} | eval {row.get('eval_return', float('nan')):7.2f}",
                   flush=True)
     if args.protocol_episodes:
-        protocol = evaluate_protocols(trainer, ts.agent, jax.random.fold_in(key, 10**9), args.protocol_episodes)
-        protocol.update(step=int(ts.step), seed=args.seed, wall_s=round(time.perf_counter() - t_start, 1))
-        (args.out / "protocol.json").write_text(json.dumps(protocol, indent=1))
-        print("protocol: " + ", ".join(f"{k} {v['mean']:.1f} +- {v['std']:.1f}" for k, v in protocol.items()
-                                       if isinstance(v, dict)), flush=True)
+        protocol = evaluate_protocols(trainer, drqv2.policy_only(ts.agent), jax.random.fold_in(key, PROTOCOL_KEY),
+                                      args.protocol_episodes)
+        protocol.update(step=int(ts.step), seed=cfg.seed, wall_s=round(time.perf_counter() - t_start, 1))
+        _write_protocol(args.out, protocol)
     return 0
+
+
+def protocol_of(p: argparse.ArgumentParser, run_dir: pathlib.Path, episodes: int) -> int:
+    """--protocol-of: RUN_DIR/protocol.json from RUN_DIR/policy.npz, with the run's own protocol keys."""
+    target = run_dir / PROTOCOL_FILE
+    if target.exists():
+        p.error(f"{target} exists; move it away to evaluate the protocols again")
+    try:
+        record = json.loads((run_dir / "config.json").read_text())
+        if not isinstance(record, dict) or not isinstance(record.get(RESOLVED), dict):
+            raise ValueError(f'no "{RESOLVED}" object (folders from before policy.npz existed have none)')
+        cfg = ckpt.config_from_dict(record[RESOLVED])
+    except FileNotFoundError:
+        p.error(f"{run_dir} is not a learning_curve.py run folder: no config.json")
+    except (OSError, ValueError, TypeError) as e:
+        p.error(f"cannot read {run_dir / 'config.json'}: {e}")
+    if not (run_dir / ckpt.POLICY_FILE).is_file():
+        p.error(f"no policy file {run_dir / ckpt.POLICY_FILE} (folders from before policy.npz existed have none)")
+    trainer = make_train(cfg)
+    key = jax.random.key(cfg.seed)
+    try:
+        agent, step = ckpt.load_policy(run_dir / ckpt.POLICY_FILE, jax.eval_shape(trainer.init, key).agent)
+    except ckpt.CheckpointError as e:
+        p.error(str(e))
+    print(f"{run_dir}: policy of step {step}, {episodes} episodes under each protocol", flush=True)
+    t_start = time.perf_counter()
+    protocol = evaluate_protocols(trainer, agent, jax.random.fold_in(key, PROTOCOL_KEY), episodes)
+    protocol.update(step=step, seed=cfg.seed, wall_s=round(time.perf_counter() - t_start, 1),
+                    source=f"{ckpt.POLICY_FILE} (learning_curve.py --protocol-of)")
+    _write_protocol(run_dir, protocol)
+    return 0
+
+
+def _write_protocol(run_dir: pathlib.Path, protocol: dict) -> None:
+    tmp = run_dir / (PROTOCOL_FILE + ".tmp")
+    tmp.write_text(json.dumps(protocol, indent=1))
+    tmp.replace(run_dir / PROTOCOL_FILE)
+    print("protocol: " + ", ".join(f"{k} {v['mean']:.1f} +- {v['std']:.1f}" for k, v in protocol.items()
+                                   if isinstance(v, dict)), flush=True)
 
 
 PROTOCOLS = {"same": None, "dr_dynamics": "dynamics", "dr_visual": "visual"}
@@ -108,12 +191,14 @@ def evaluate_protocols(trainer, agent, key, episodes: int) -> dict:
     """The final agent under Same, DR Dynamics and DR Visual: per-episode arrays and mean/std."""
     out = {}
     for name, dr in PROTOCOLS.items():
+        t0 = time.perf_counter()
         env = trainer.env.with_dr(dr)
         run = jax.jit(lambda a, k, env=env: evaluate(a, env, k, episodes))
         r = jax.device_get(run(agent, key))
         out[name] = {"mean": float(np.mean(r["return"])), "std": float(np.std(r["return"])),
                      "success_rate": float(np.mean(r["success"])), "contacts_mean": float(np.mean(r["contacts"])),
                      "episodes": episodes, **{k: np.asarray(v).tolist() for k, v in r.items()}}
+        print(f"  {name}: {out[name]['mean']:.1f} +- {out[name]['std']:.1f} ({time.perf_counter() - t0:.0f} s)", flush=True)
     return out
 
 

@@ -34,6 +34,8 @@ import pathlib
 
 CONFIG_FILE, EVALUATION_FILE, EVAL_FILE = "config.json", "evaluation.json", "eval.json"
 PROTOCOL_FILE = "protocol.json"  # learning_curve.py: the final agent under each protocol
+# learning_curve.py's defaults, which its folders from before --horizon / --image-size existed used
+RESULTS_HORIZON, RESULTS_IMAGE_SIZE = 500, 84
 VTP = ("camera", "tactile", "proprio")
 VP = ("camera", "proprio")
 TP = ("tactile", "proprio")
@@ -311,7 +313,7 @@ def read_run(path: str | pathlib.Path) -> Run | None:
         train_dr = data.get("dr", _DR_VARIANTS.get(variant))
         return Run(path=path, layout="results", task=data["task"], variant=variant, sensors=sensors,
                    train_dr=None if train_dr in (None, "none") else train_dr, steps=data.get("steps"),
-                   seeds=(int(data.get("seed", 0)),), horizon=data.get("horizon"), config=data)
+                   seeds=(int(data.get("seed", 0)),), horizon=data.get("horizon", RESULTS_HORIZON), config=data)
     return None
 
 
@@ -345,6 +347,7 @@ def _same_experiment(run: Run) -> tuple:
     folders from before it existed have neither it nor protocol.json."""
     cfg = run.config
     return (run.task, run.variant, run.sensors, run.train_dr, run.steps, run.horizon,
+            cfg.get("image_size", RESULTS_IMAGE_SIZE), tuple(cfg.get("set") or ()),
             *(cfg.get(k) for k in ("num_envs", "chunk_steps", "eval_every", "eval_episodes")))
 
 

@@ -75,9 +75,11 @@ def test_results_layout_fills_the_training_row(tmp_path):
     assert rc == 0, err
     row = next(line for line in out.splitlines() if line.startswith("| TactileReach"))
     cells = [c.strip() for c in row.strip("|").split("|")]
-    evals = json.loads((ROOT / "experiments/results/tactile_reach/mp_drqv2/eval.json").read_text())
-
-    last = evals[-1]["return"]
+    # VTP MP: every seed folder's last evaluation, pooled (seed 0 at 100k, seed 1 cut short at 90k)
+    last = [x for folder in sorted((ROOT / "experiments/results/tactile_reach").glob("mp_drqv2_seed*")) +
+            [ROOT / "experiments/results/tactile_reach/mp_drqv2"]
+            for x in json.loads((folder / "eval.json").read_text())[-1]["return"]]
+    assert len(last) == 10
     assert _fmt(float(np.mean(last)), float(np.std(last))) in cells
     assert "Training row from" in out
 

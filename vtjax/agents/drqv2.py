@@ -101,6 +101,13 @@ def init(key: jax.Array, config: AgentConfig, obs_spec: dict, action_size: int) 
     )
 
 
+def policy_only(state: AgentState) -> AgentState:
+    """`state` with only what acting needs: the encoder and actor variables, no critic, target
+    critic or optimiser state. `act` and `vtjax.train.evaluate` take it like the whole agent;
+    `vtjax.checkpoint.save_policy` / `load_policy` store and read exactly this."""
+    return state.replace(params={k: state.params[k] for k in ("encoder", "actor")}, critic_target={}, opt_state={})
+
+
 def act(state: AgentState, obs: dict, step, key: jax.Array, eval_mode=False) -> jax.Array:
     """Actions[N, A] for stacked observations obs[N, ...]: the mean in eval mode, else a sample.
 
