@@ -28,6 +28,10 @@ TINY = ["--image-size", "16", "--horizon", "10", "--chunk-steps", "20", "--steps
         "--set", "replay_capacity=200"]
 SESSION_3_FOLDER = ROOT / "experiments" / "results" / "tactile_reach" / "mp_drqv2"  # no resolved config, no policy
 
+# Failed orbax restores in earlier modules (corrupted-checkpoint tests) leave coroutines that are
+# collected later, in whichever test runs then; this module's long tests are often that one.
+pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+
 
 @pytest.fixture(scope="module")
 def lc():
