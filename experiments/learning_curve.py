@@ -45,26 +45,29 @@ RESOLVED = "resolved_config"  # config.json's TrainConfig as a dict ("config" wo
 PROTOCOL_KEY = 10**9  # the protocol's episodes: fold_in(key(seed), PROTOCOL_KEY)
 
 
+class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """The docstring as written, and every flag's default in its help."""
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="learning_curve.py", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", choices=vtjax.TASKS, default="tactile_reach")
-    p.add_argument("--agent", choices=tuple(VARIANTS), default="mp_drqv2")
-    p.add_argument("--sensors", default="camera,tactile,proprio")
-    p.add_argument("--steps", type=int, default=100_000)
-    p.add_argument("--num-envs", type=int, default=16)
-    p.add_argument("--chunk-steps", type=int, default=125, help="iterations per compiled chunk")
-    p.add_argument("--eval-every", type=int, default=10_000)
-    p.add_argument("--eval-episodes", type=int, default=5)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--image-size", type=int, default=84, help="camera and tactile image side in pixels (default: 84)")
-    p.add_argument("--horizon", type=int, default=500, help="control steps per episode (default: 500)")
+    p = argparse.ArgumentParser(prog="learning_curve.py", description=__doc__, formatter_class=_Formatter)
+    p.add_argument("--task", choices=vtjax.TASKS, default="tactile_reach", help="the task")
+    p.add_argument("--agent", choices=tuple(VARIANTS), default="mp_drqv2", help="the agent variant (Table I)")
+    p.add_argument("--sensors", default="camera,tactile,proprio", help="comma-separated observation sensors")
+    p.add_argument("--steps", type=int, default=100_000, help="agent steps (all envs together)")
+    p.add_argument("--num-envs", type=int, default=16, help="environments stepped in parallel")
+    p.add_argument("--chunk-steps", type=int, default=125, help="iterations (one step of every env) per compiled chunk")
+    p.add_argument("--eval-every", type=int, default=10_000, help="agent steps between evaluations")
+    p.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation (mean action)")
+    p.add_argument("--seed", type=int, default=0, help="the run's seed")
+    p.add_argument("--image-size", type=int, default=84, help="camera and tactile image side in pixels")
+    p.add_argument("--horizon", type=int, default=500, help="control steps per episode")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one agent or train field, as run.py's --set (e.g. batch_size=64); repeatable")
     p.add_argument("--out", type=pathlib.Path, help="the run folder (new or empty); required unless --protocol-of")
     p.add_argument("--protocol-episodes", type=int, default=10,
                    help="after training, episodes of the final agent under each evaluation protocol "
-                        "(Same, DR Dynamics, DR Visual), written to protocol.json; 0 skips (default: 10)")
+                        "(Same, DR Dynamics, DR Visual), written to protocol.json; 0 skips")
     p.add_argument("--protocol-of", type=pathlib.Path, metavar="RUN_DIR",
                    help="train nothing: evaluate the protocols of RUN_DIR's policy.npz (a finished or cut-short "
                         "run of this script) and write RUN_DIR/protocol.json")
