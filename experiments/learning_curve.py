@@ -35,12 +35,12 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import run as run_cli  # noqa: E402  (its --set parser)
+from runfolders import PROTOCOL_DR, PROTOCOL_FILE  # noqa: E402
 from vtjax import checkpoint as ckpt  # noqa: E402
 from vtjax.agents import drqv2, make_config  # noqa: E402
 from vtjax.agents.config import VARIANTS  # noqa: E402
 from vtjax.train import TrainConfig, check_config, evaluate, make_train  # noqa: E402
 
-PROTOCOL_FILE = "protocol.json"
 RESOLVED = "resolved_config"  # config.json's TrainConfig as a dict ("config" would mark a run.py folder)
 PROTOCOL_KEY = 10**9  # the protocol's episodes: fold_in(key(seed), PROTOCOL_KEY)
 
@@ -60,8 +60,9 @@ def main(argv=None) -> int:
     p.add_argument("--eval-every", type=int, default=10_000, help="agent steps between evaluations")
     p.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation (mean action)")
     p.add_argument("--seed", type=int, default=0, help="the run's seed")
-    p.add_argument("--image-size", type=int, default=84, help="camera and tactile image side in pixels")
-    p.add_argument("--horizon", type=int, default=500, help="control steps per episode")
+    p.add_argument("--image-size", type=int, default=TrainConfig.image_size,
+                   help="camera and tactile image side in pixels")
+    p.add_argument("--horizon", type=int, default=TrainConfig.horizon, help="control steps per episode")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one agent or train field, as run.py's --set (e.g. batch_size=64); repeatable")
     p.add_argument("--out", type=pathlib.Path, help="the run folder (new or empty); required unless --protocol-of")
@@ -122,13 +123,14 @@ def main(argv=None) -> int:
                    "env_steps_per_s": per_chunk / dt, "updates_per_s": summary["updates"] / dt, **summary}
             if step >= next_eval or i == n_chunks - 1:
                 # the policy alone, as --protocol-of reads it back: the same program, the same numbers
-                result = jax.device_get(trainer.evaluate(drqv2.policy_only(ts.agent), jax.random.fold_in(key, step)))
+                policy = drqv2.policy_only(ts.agent)
+                result = jax.device_get(trainer.evaluate(policy, jax.random.fold_in(key, step)))
                 row.update(eval_return=float(np.mean(result["return"])), eval_return_std=float(np.std(result["return"])),
                            eval_success=float(np.mean(result["success"])),
                            eval_contacts=float(np.mean(result["contacts"])))
                 evals.append({"step": step, **{k: np.asarray(v).tolist() for k, v in result.items()}})
                 (args.out / "eval.json").write_text(json.dumps(evals, indent=1))
-                ckpt.save_policy(args.out / ckpt.POLICY_FILE, ts.agent, step)
+                ckpt.save_policy(args.out / ckpt.POLICY_FILE, policy, step)
                 next_eval += cfg.eval_every
             if writer is None:
                 names = list(row) + [k for k in ("eval_return", "eval_return_std", "eval_success", "eval_contacts")
@@ -187,13 +189,10 @@ def _write_protocol(run_dir: pathlib.Path, protocol: dict) -> None:
                                    if isinstance(v, dict)), flush=True)
 
 
-PROTOCOLS = {"same": None, "dr_dynamics": "dynamics", "dr_visual": "visual"}
-
-
 def evaluate_protocols(trainer, agent, key, episodes: int) -> dict:
     """The final agent under Same, DR Dynamics and DR Visual: per-episode arrays and mean/std."""
     out = {}
-    for name, dr in PROTOCOLS.items():
+    for name, dr in PROTOCOL_DR.items():
         t0 = time.perf_counter()
         env = trainer.env.with_dr(dr)
         run = jax.jit(lambda a, k, env=env: evaluate(a, env, k, episodes))
@@ -201,7 +200,8 @@ def evaluate_protocols(trainer, agent, key, episodes: int) -> dict:
         out[name] = {"mean": float(np.mean(r["return"])), "std": float(np.std(r["return"])),
                      "success_rate": float(np.mean(r["success"])), "contacts_mean": float(np.mean(r["contacts"])),
                      "episodes": episodes, **{k: np.asarray(v).tolist() for k, v in r.items()}}
-        print(f"  {name}: {out[name]['mean']:.1f} +- {out[name]['std']:.1f} ({time.perf_counter() - t0:.0f} s)", flush=True)
+        print(f"  {name}: {out[name]['mean']:.1f} +- {out[name]['std']:.1f} ({time.perf_counter() - t0:.0f} s)",
+              flush=True)
     return out
 
 

@@ -518,7 +518,6 @@ def load_agent(run_dir: str | pathlib.Path, step: int | None = None) -> LoadedAg
 
 
 POLICY_FILE = "policy.npz"
-_POLICY_NETWORKS = ("encoder", "actor")  # drqv2.policy_only's: what act reads
 
 
 def save_policy(path: str | pathlib.Path, agent, step: int) -> None:
@@ -529,11 +528,12 @@ def save_policy(path: str | pathlib.Path, agent, step: int) -> None:
     the agent with its critic and Adam states), for runs that keep no checkpoints, such as
     experiments/learning_curve.py. `load_policy` reads it back.
     """
+    from vtjax.agents.drqv2 import policy_only
+
     path = pathlib.Path(path)
     arrays = {"step": np.asarray(int(step), np.int64)}
-    for net in _POLICY_NETWORKS:
-        for leaf_path, x in jax.tree_util.tree_leaves_with_path(jax.device_get(agent.params[net])):
-            arrays[f"{net}/{_leaf_name(leaf_path)}"] = np.asarray(x)
+    for leaf_path, x in jax.tree_util.tree_leaves_with_path(jax.device_get(policy_only(agent).params)):
+        arrays[_leaf_name(leaf_path)] = np.asarray(x)  # "encoder/params/...", "actor/params/..."
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
         np.savez(f, **arrays)
@@ -549,35 +549,33 @@ def load_policy(path: str | pathlib.Path, template_agent) -> tuple[Any, int]:
     """
     import zipfile
 
+    from vtjax.agents.drqv2 import policy_only
+
     path = pathlib.Path(path)
     if not path.is_file():
         raise CheckpointError(f"no policy file {path}")
-    params = {}
+    template = policy_only(template_agent)
+
+    def leaf(leaf_path, t):
+        name = _leaf_name(leaf_path)
+        if name not in arrays:
+            raise ValueError(f"it has no array {name}; was it saved for another variant?")
+        x = arrays[name]
+        if x.shape != tuple(t.shape) or x.dtype != t.dtype:
+            raise ValueError(f"{name} is {x.dtype}{list(x.shape)}, the config needs "
+                             f"{t.dtype}{list(t.shape)} (another variant, sensors or image size?)")
+        return jnp.asarray(x)
+
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}  # reads every member, checking its CRC
-        for net in _POLICY_NETWORKS:
-            def leaf(leaf_path, t, net=net):
-                name = f"{net}/{_leaf_name(leaf_path)}"
-                if name not in arrays:
-                    raise ValueError(f"it has no array {name}; was it saved for another variant?")
-                x = arrays[name]
-                if x.shape != tuple(t.shape) or x.dtype != t.dtype:
-                    raise ValueError(f"{name} is {x.dtype}{list(x.shape)}, the config needs "
-                                     f"{t.dtype}{list(t.shape)} (another variant, sensors or image size?)")
-                return jnp.asarray(x)
-
-            params[net] = jax.tree_util.tree_map_with_path(leaf, template_agent.params[net])
+        params = jax.tree_util.tree_map_with_path(leaf, template.params)
         step = int(arrays["step"])
-    except CheckpointError:
-        raise
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as e:
         raise CheckpointError(f"cannot read policy file {path}: {type(e).__name__}: {e}") from None
-    from vtjax.agents.drqv2 import policy_only
-
-    return policy_only(template_agent).replace(params=params), step
+    return template.replace(params=params), step
 
 
 __all__ = ["CHECKPOINT_DIR", "CONFIG_FILE", "POLICY_FILE", "CheckpointError", "Checkpoints", "LoadedAgent",
-           "agent_from_dict", "coerce", "config_from_dict", "config_to_dict", "field_types", "load_agent", "load_policy",
-           "read_run_config", "save_policy"]
+           "agent_from_dict", "coerce", "config_from_dict", "config_to_dict", "field_types", "load_agent",
+           "load_policy", "read_run_config", "save_policy"]

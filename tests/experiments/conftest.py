@@ -44,10 +44,14 @@ def snapshot(folder: pathlib.Path) -> dict:
 
 
 def call(main, argv) -> tuple[int, str, str]:
-    """(exit status, stdout, stderr) of a script's main(argv)."""
+    """(exit status, stdout, stderr) of a script's main(argv); a plain argparse parser's exit
+    (SystemExit, as learning_curve.py's) counts as the status it carries."""
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main(list(map(str, argv)))
+        try:
+            rc = main(list(map(str, argv)))
+        except SystemExit as e:
+            rc = e.code
     return rc, out.getvalue(), err.getvalue()
 
 

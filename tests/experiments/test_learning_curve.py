@@ -7,9 +7,7 @@ itself wrote); bad input exits 2 and leaves folders untouched.
 
 from __future__ import annotations
 
-import contextlib
 import csv
-import io
 import json
 import pathlib
 import shutil
@@ -21,7 +19,7 @@ import pytest
 from vtjax import checkpoint as ckpt
 from vtjax.train import make_train
 
-from .conftest import ROOT, load_script, snapshot
+from .conftest import ROOT, assert_usage_error, call, load_script
 
 TINY = ["--image-size", "16", "--horizon", "10", "--chunk-steps", "20", "--steps", "40", "--eval-every", "20",
         "--eval-episodes", "2", "--num-envs", "1", "--set", "batch_size=8", "--set", "num_seed_frames=20",
@@ -38,33 +36,14 @@ def lc():
     return load_script("learning_curve")
 
 
-def run_lc(lc, argv) -> tuple[int, str, str]:
-    """(exit status, stdout, stderr) of learning_curve.main(argv), argparse's exits included."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = lc.main([str(a) for a in argv])
-        except SystemExit as e:
-            rc = e.code
-    return rc, out.getvalue(), err.getvalue()
-
-
 def assert_refused(lc, argv, *fragments, folder: pathlib.Path | None = None) -> None:
-    before = snapshot(folder) if folder is not None else None
-    rc, out, err = run_lc(lc, argv)
-    assert rc == 2, err
-    errors = [line for line in err.splitlines() if line.startswith("learning_curve.py: error: ")]
-    assert len(errors) == 1 and "Traceback" not in err + out, err
-    for fragment in fragments:
-        assert fragment in errors[0], err
-    if folder is not None:
-        assert snapshot(folder) == before
+    assert_usage_error(lc.main, argv, "learning_curve.py", *fragments, folder=folder)
 
 
 @pytest.fixture(scope="module")
 def curve_run(lc, tmp_path_factory) -> pathlib.Path:
     folder = tmp_path_factory.mktemp("lc") / "mp_drqv2"
-    rc, out, err = run_lc(lc, [*TINY, "--protocol-episodes", "0", "--out", folder])
+    rc, out, err = call(lc.main, [*TINY, "--protocol-episodes", "0", "--out", folder])
     assert rc == 0, err
     assert "step      40" in out
     return folder
@@ -113,13 +92,13 @@ def test_the_results_layout_reads_a_new_folder_like_an_old_one(curve_run, tmp_pa
 @pytest.mark.slow
 def test_protocol_of_a_folder_equals_the_protocol_the_run_wrote(lc, curve_run, tmp_path):
     finished = tmp_path / "finished"
-    rc, _, err = run_lc(lc, [*TINY, "--protocol-episodes", "2", "--out", finished])
+    rc, _, err = call(lc.main, [*TINY, "--protocol-episodes", "2", "--out", finished])
     assert rc == 0, err
     written = json.loads((finished / "protocol.json").read_text())
     again = tmp_path / "again"
     shutil.copytree(finished, again)
     (again / "protocol.json").unlink()
-    rc, out, err = run_lc(lc, ["--protocol-of", again, "--protocol-episodes", "2"])
+    rc, out, err = call(lc.main, ["--protocol-of", again, "--protocol-episodes", "2"])
     assert rc == 0, err
     assert "policy of step 40" in out
     redone = json.loads((again / "protocol.json").read_text())
