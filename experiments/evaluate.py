@@ -45,11 +45,10 @@ import numpy as np  # noqa: E402
 from vtjax import checkpoint as ckpt  # noqa: E402
 from vtjax import train  # noqa: E402
 
-from runfolders import EVALUATION_FILE, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS  # noqa: E402
+from runfolders import EVALUATION_FILE, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, VIDEO_DIR  # noqa: E402
 
 PROG = "evaluate.py"
 CSV_FILE = "evaluation.csv"
-VIDEO_DIR = "videos"
 PROTOCOL_CHOICES = (*PROTOCOLS, "all")
 CSV_COLUMNS = ("protocol", "seed", "step", "episodes", "return_mean", "return_std", "success_rate", "contacts_mean",
                "returns")

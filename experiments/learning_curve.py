@@ -49,7 +49,7 @@ class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaults
     """The docstring as written, and every flag's default in its help."""
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="learning_curve.py", description=__doc__, formatter_class=_Formatter)
     p.add_argument("--task", choices=vtjax.TASKS, default="tactile_reach", help="the task")
     p.add_argument("--agent", choices=tuple(VARIANTS), default="mp_drqv2", help="the agent variant (Table I)")
@@ -72,6 +72,11 @@ def main(argv=None) -> int:
     p.add_argument("--protocol-of", type=pathlib.Path, metavar="RUN_DIR",
                    help="train nothing: evaluate the protocols of RUN_DIR's policy.npz (a finished or cut-short "
                         "run of this script) and write RUN_DIR/protocol.json")
+    return p
+
+
+def main(argv=None) -> int:
+    p = build_parser()
     args = p.parse_args(argv)
     if args.protocol_episodes < 0:
         p.error(f"--protocol-episodes must not be negative, got {args.protocol_episodes}")

@@ -7,7 +7,8 @@
 
 Run folder: config.json (the resolved config, package versions, command lines),
 metrics.csv + metrics.jsonl (one row per chunk), eval.json (the final evaluation, per
-episode), tb/ (TensorBoard event files) and checkpoints/ (the newest few). With several
+episode), tb/ (TensorBoard event files), checkpoints/ (the newest few) and videos/ (the
+final evaluation's first --videos episodes as GIFs: camera beside the tactile imprints). With several
 seeds, each seed is a run folder seed_N inside --out, trained one after another.
 
 Reliability: every input is validated before anything is built or written (exit status 2);
@@ -44,6 +45,7 @@ import unicodedata
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "experiments"))  # runfolders, videos
 
 import vtjax  # noqa: E402  (sets CPU XLA flags before jax starts)
 import jax  # noqa: E402
@@ -54,7 +56,9 @@ from tqdm import tqdm  # noqa: E402
 from vtjax import checkpoint as ckpt  # noqa: E402
 from vtjax.agents import replay as replay_lib  # noqa: E402
 from vtjax.agents.config import SENSORS, TRAIN_DR, VARIANTS, AgentConfig  # noqa: E402
-from vtjax.train import TrainConfig, check_config, make_train  # noqa: E402
+from vtjax.train import TrainConfig, check_config, make_env, make_train  # noqa: E402
+
+from runfolders import VIDEO_DIR  # noqa: E402
 
 PROG = "run.py"
 DR_CHOICES = tuple("none" if d is None else d for d in TRAIN_DR)
@@ -98,14 +102,22 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-def _positive_int(text: str) -> int:
+def _int_at_least(text: str, minimum: int, what: str) -> int:
     try:
         value = ckpt.coerce(text, int, "value")
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
     return value
+
+
+def _positive_int(text: str) -> int:
+    return _int_at_least(text, 1, "a positive integer")
+
+
+def _non_negative_int(text: str) -> int:
+    return _int_at_least(text, 0, "a non-negative integer")
 
 
 def _sensors(text: str) -> tuple[str, ...]:
@@ -185,12 +197,16 @@ def build_parser() -> argparse.ArgumentParser:
                         "saved (default: --eval-every)")
     p.add_argument("--keep-checkpoints", type=_positive_int,
                    help="checkpoints kept, newest first (default: 3, or the run's with --resume)")
+    p.add_argument("--videos", type=_non_negative_int, default=1,
+                   help="episodes of the final evaluation (the first N, at most --eval-episodes) written as GIFs "
+                        f"to <run>/{VIDEO_DIR}/final_step<S>_ep<i>.gif, the camera view beside the tactile imprints; "
+                        "0: none (default: 1)")
     p.add_argument("--out", type=pathlib.Path,
                    help="run folder, which must not exist yet unless --resume "
                         "(default: runs/<task>-<agent>-<YYYYmmdd-HHMMSS>)")
     p.add_argument("--resume", nargs="?", const=True, default=None, metavar="RUN_DIR",
                    help="continue the run in RUN_DIR (or --out) from its newest checkpoint, with its saved "
-                        "config; only --steps (and the checkpoint flags) may change (default: off)")
+                        "config; only --steps (and the checkpoint flags and --videos) may change (default: off)")
     p.add_argument("--config", type=pathlib.Path, metavar="JSON",
                    help="JSON file of TrainConfig fields (task, sensors, num_envs, horizon, image_size, "
                         "chunk_steps, eval_every, eval_episodes, seed) and an \"agent\" object of AgentConfig "
@@ -605,6 +621,7 @@ class RunOptions:
     checkpoint_every: int
     keep: int
     command: list[str]
+    videos: int = 0  # episodes of the final evaluation written as GIFs to <run>/videos/
 
 
 def _checkpoint_steps(run_dir: pathlib.Path) -> list[int]:
@@ -709,7 +726,8 @@ def _nonfinite_quantity(summary: dict, agent) -> str | None:
 
 
 def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions, resume: bool,
-              position: str = "", on_start=lambda: None, template=None, stop: StopFlag | None = None) -> dict:
+              position: str = "", on_start=lambda: None, template=None, stop: StopFlag | None = None,
+              video_env=None) -> dict:
     """Trains one seed in `run_dir` to cfg.steps; returns the final evaluation (eval.json).
 
     With `resume`, restores the newest checkpoint first (CheckpointError if it cannot) and
@@ -717,7 +735,9 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
     before any file of the run is written. `template`: the train state's shapes
     (``jax.eval_shape(trainer.init, key)``; computed if None). `stop`: a StopFlag; once set,
     the run saves a checkpoint after its chunk and raises Stopped. Non-finite values after a
-    chunk raise NonFinite, with that chunk neither logged nor saved.
+    chunk raise NonFinite, with that chunk neither logged nor saved. With `opts.videos` > 0,
+    the first `opts.videos` episodes of the final evaluation are replayed in `video_env` (the
+    evaluation env, `make_env(cfg)`; built if None) and written as GIFs to `run_dir/videos/`.
     """
     t_start = time.perf_counter()
     k_init, k_eval = jax.random.split(jax.random.key(cfg.seed))
@@ -844,8 +864,24 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
     final = {"step": step, "seed": cfg.seed, "episodes": len(np.asarray(last_result["return"])),
              **{k.removeprefix("eval_"): v for k, v in _eval_summary(last_result).items()},
              "per_episode": {k: np.asarray(v).tolist() for k, v in last_result.items()}}
+    if opts.videos:
+        final["videos"] = _write_videos(ts.agent, video_env or make_env(cfg), jax.random.fold_in(k_eval, step),
+                                        cfg.eval_episodes, opts.videos, run_dir, step)
     _write_json(run_dir / EVAL_FILE, final)
     return final
+
+
+def _write_videos(agent, env, eval_key, episodes: int, count: int, run_dir: pathlib.Path, step: int) -> list[dict]:
+    """GIFs of the first `count` episodes of the evaluation with `eval_key` (the same reset keys,
+    so the same episodes); their paths (relative to run_dir) and returns."""
+    import videos as videos_lib  # Pillow and the GIF code only when videos are asked for
+
+    t0 = time.perf_counter()
+    frames = videos_lib.rollout_frames(agent, env, jax.random.split(eval_key, episodes)[:count])
+    paths = videos_lib.write_gifs(frames, run_dir / VIDEO_DIR, prefix=f"final_step{step}")
+    _log(f"{len(paths)} video(s) of the final evaluation in {run_dir / VIDEO_DIR} ({time.perf_counter() - t0:.1f} s)")
+    return [{"path": str(p.relative_to(run_dir)), "episode": i, "return": float(frames["return"][i])}
+            for i, p in enumerate(paths)]
 
 
 # ---------------------------------------------------------------------- main
@@ -1074,7 +1110,10 @@ def _run(argv, stop: StopFlag | None = None) -> int:
         record = None
     opts = RunOptions(checkpoint_every=args.checkpoint_every or (record or {}).get("checkpoint_every")
                       or cfg.eval_every, keep=args.keep_checkpoints or (record or {}).get("keep_checkpoints") or 3,
-                      command=[PROG, *(sys.argv[1:] if argv is None else list(argv))])
+                      command=[PROG, *(sys.argv[1:] if argv is None else list(argv))], videos=args.videos)
+    if opts.videos > cfg.eval_episodes:
+        raise UsageError(f"--videos {opts.videos}: at most --eval-episodes ({cfg.eval_episodes}) episodes of the "
+                         "final evaluation can be recorded")
 
     t0 = time.perf_counter()
     try:
@@ -1119,6 +1158,7 @@ def _run(argv, stop: StopFlag | None = None) -> int:
                  f"{cfg.steps} steps, seeds {list(seeds)}); trainer built in {build_s:.1f} s; train state "
                  f"{_gb(mem['state'])} ({avail}); TensorBoard: {tb}")
 
+    video_env = make_env(cfg) if opts.videos else None  # one env: the video program compiles once
     finals = {}
     try:
         for i, (seed, run_dir) in enumerate(zip(seeds, dirs)):
@@ -1145,7 +1185,7 @@ def _run(argv, stop: StopFlag | None = None) -> int:
 
             try:
                 finals[seed] = train_run(trainer, seed_cfg, run_dir, opts, resume=resume_this, position=position,
-                                         on_start=on_start, template=template, stop=stop)
+                                         on_start=on_start, template=template, stop=stop, video_env=video_env)
             except ckpt.CheckpointError as e:
                 raise UsageError(f"--resume: {e}") from None
     except Stopped as e:

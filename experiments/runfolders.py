@@ -34,6 +34,7 @@ import pathlib
 
 CONFIG_FILE, EVALUATION_FILE, EVAL_FILE = "config.json", "evaluation.json", "eval.json"
 PROTOCOL_FILE = "protocol.json"  # learning_curve.py: the final agent under each protocol
+VIDEO_DIR = "videos"  # GIFs: run.py's final evaluation, evaluate.py --videos
 # learning_curve.py's defaults, which its folders from before --horizon / --image-size existed used
 RESULTS_HORIZON, RESULTS_IMAGE_SIZE = 500, 84
 VTP = ("camera", "tactile", "proprio")

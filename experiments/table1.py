@@ -132,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run", action="store_true",
                    help="train the requested cells that have no run, and evaluate those without evaluation.json "
                         "(default: collect only)")
-    p.add_argument("--dry-run", action="store_true", help="with --run: print the commands, run nothing")
+    p.add_argument("--dry-run", action="store_true", help="with --run: print the commands, run nothing (default: off)")
     p.add_argument("--steps", type=_positive, help="with --run: run.py --steps (default: run.py's, 500000)")
     p.add_argument("--seeds", default="5", help="with --run: run.py --seeds (default: 5, the paper's)")
     p.add_argument("--episodes", type=_positive, default=5,

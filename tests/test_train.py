@@ -164,6 +164,35 @@ def test_several_seeds_in_one_program_equal_one_at_a_time(trained, one_seed_at_a
     assert returns.shape == (2, trained[0].config.eval_episodes) and np.all(np.isfinite(np.asarray(returns)))
 
 
+@pytest.mark.slow  # its own trainer: ~2.5 min of compilation on 2 cores
+def test_camera_dropout_and_the_update_ratio_inside_the_chunk():
+    """One env, camera dropout p = 0.999999 (1 is refused): every frame the loop collects (and the reset frame) reaches
+    the replay without its camera, proprio intact; updates run once per 2 agent steps from the
+    seed frames on (steps 8, 10, ..., 16 of a 16-step chunk: 5 updates)."""
+    agent = make_config("mp_drqv2_cam_drop", camera_dropout=0.999999, num_train_steps=16, num_seed_frames=8,
+                        batch_size=4, replay_capacity=64, hidden_dim=16, feature_dim=8)
+    cfg = TrainConfig(task="tactile_reach", sensors=("camera", "proprio"), agent=agent, num_envs=1, horizon=6,
+                      image_size=16, chunk_steps=16, eval_episodes=1)
+    trainer = make_train(cfg)
+    ts, summary = trainer.train_chunk(trainer.init(jax.random.key(0)))
+    frames = jax.device_get(ts.buffer.frames)
+    # Slots: the reset frame, 16 steps (2 of them episode ends at 6 and 12, with their final frame)
+    # and the 2 next episodes' first frames.
+    assert int(ts.step) == 16 and int(ts.buffer.written[0]) == 19
+    assert not np.any(frames["camera"][:, :19]), "a camera frame escaped the dropout"
+    assert np.all(np.any(frames["proprio"][:, :19] != 0, axis=-1))
+    assert float(summary["updates"]) == 5
+    # The evaluation env has no dropout: its camera images are not blank.
+    state = jax.jit(trainer.env.reset)(jax.random.key(1))
+    assert np.any(np.asarray(state.obs["camera"]))
+
+
+def test_num_envs_must_keep_the_update_ratio_exact():
+    agent = make_config("mp_drqv2", num_train_steps=100)
+    with pytest.raises(ValueError, match=r"num_envs \(3\) must divide or be a multiple of update_every_steps \(2\)"):
+        make_train(TrainConfig(sensors=("camera", "proprio"), agent=agent, num_envs=3, image_size=16))
+
+
 def test_seed_count_is_checked(trainer):
     with pytest.raises(ValueError, match="positive integer"):
         make_multi_seed(trainer, seeds=0)

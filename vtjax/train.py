@@ -8,7 +8,10 @@
 Everything that touches the device runs inside these compiled functions: N vectorised envs
 act and step, the replay (single frames) takes the step, and DrQ-v2 updates run at its
 update-to-data ratio (one update per `update_every_steps` agent steps, summed over the N
-envs). The host loop (`train`) only logs, shows progress and checkpoints between chunks.
+envs). Evaluation is its own compiled, batched function (`trainer.evaluate`), which the host
+loop (experiments/run.py's `train_run`) calls between chunks when an evaluation is due, the same
+function evaluate.py and learning_curve.py call on saved agents; beyond that the host loop only
+logs, shows progress and checkpoints between chunks.
 One agent step is one 20 Hz control step of one env; `step` counts them over all envs.
 """
 
@@ -106,6 +109,13 @@ def make_train(cfg: TrainConfig) -> Trainer:
     every = agent_cfg.update_every_steps
     updates_per_iter = max(1, n // every)
     update_period = max(1, every // n)  # iterations between update rounds when n < every
+    drops_camera = agent_cfg.camera_dropout > 0 and "camera" in cfg.sensors
+
+    def drop_camera(key, frame):
+        # Camera dropout acts on the frames the agent collects, so acting and the replay both
+        # see the missing camera (per env and frame, a fraction p of training interactions).
+        return dict(frame, camera=camera_dropout(key, frame["camera"], agent_cfg.camera_dropout))
+
     frame_spec = jax.eval_shape(lambda k: env_frame(env.reset(k).obs, env.reset(k).info["contact"]),
                                 jax.random.key(0))
 
@@ -114,6 +124,9 @@ def make_train(cfg: TrainConfig) -> Trainer:
         agent = drqv2.init(k_agent, agent_cfg, frame_spec, env.action_size)
         env_state = jax.vmap(env.reset)(jax.random.split(k_env, n))
         frame = env_frame(env_state.obs, env_state.info["contact"])
+        if drops_camera:  # the first observation is a training interaction's too
+            k_drop, key = jax.random.split(key)
+            frame = drop_camera(k_drop, frame)
         buffer = replay.init(frame_spec, env.action_size, n, capacity=agent_cfg.replay_capacity,
                              frame_stack=agent_cfg.frame_stack, nstep=agent_cfg.nstep, discount=agent_cfg.discount)
         buffer = replay.add_first(buffer, frame)
@@ -139,12 +152,9 @@ def make_train(cfg: TrainConfig) -> Trainer:
         env_state = env.batch_step(ts.env_state, action)
         frame = env_frame(env_state.obs, env_state.info["contact"])
         final = env_frame(env_state.info["final_obs"], env_state.info["final_contact"])
-        if agent_cfg.camera_dropout > 0 and "camera" in frame:
+        if drops_camera:
             k_new, k_final = jax.random.split(k_drop)
-            # Camera dropout acts on the frames the agent collects, so acting and the replay
-            # both see the missing camera (per frame, a fraction p of training steps).
-            frame = dict(frame, camera=camera_dropout(k_new, frame["camera"], agent_cfg.camera_dropout))
-            final = dict(final, camera=camera_dropout(k_final, final["camera"], agent_cfg.camera_dropout))
+            frame, final = drop_camera(k_new, frame), drop_camera(k_final, final)
         buffer = replay.add(ts.buffer, frame, action, env_state.reward, env_state.done, final)
         frames = frame_stack.push(ts.frames, frame, env_state.done)
         step = ts.step + n
@@ -288,8 +298,8 @@ def make_multi_seed(trainer: Trainer, seeds: int) -> MultiSeedTrainer:
     The chunk runs the seeds one after another inside one program (`seed_map`), so each seed
     computes exactly what `trainer.train_chunk` computes alone (tests/test_train.py checks
     it). Batching seeds with `vmap` instead is not offered: on a GPU its convolutions become
-    grouped convolutions (2.3x slower than sequential seeds, and gpu_probe.py measures the
-    update both ways), and on XLA CPU (jax 0.10.2) the vmapped network initialisation
+    grouped convolutions (gpu_probe.py on an H100: 2.8x slower than sequential seeds; the
+    issue's H200 measurement: 2.3x), and on XLA CPU (jax 0.10.2) the vmapped network initialisation
     deadlocked. `init` and `evaluate` call the single-seed functions per seed (already
     compiled) and stack or split the results.
     """

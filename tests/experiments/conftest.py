@@ -19,7 +19,7 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 EXPERIMENTS = ROOT / "experiments"
 TINY = ["--image-size", "16", "--horizon", "10", "--chunk-steps", "20", "--steps", "40", "--eval-every", "20",
-        "--eval-episodes", "2", "--keep-checkpoints", "2",
+        "--eval-episodes", "2", "--keep-checkpoints", "2", "--videos", "0",
         "--set", "batch_size=8", "--set", "num_seed_frames=20", "--set", "replay_capacity=200"]
 EVAL_TINY = ["--episodes", "2", "--best-episodes", "2"]
 

@@ -19,6 +19,7 @@ import sys
 import jax
 import numpy as np
 import pytest
+from PIL import Image
 
 from vtjax import checkpoint as ckpt
 from vtjax.agents.config import VARIANTS
@@ -40,7 +41,7 @@ run = _load_cli()
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
 TINY = ["--image-size", "16", "--horizon", "10", "--chunk-steps", "20", "--steps", "40", "--eval-every", "20",
-        "--eval-episodes", "2", "--keep-checkpoints", "2",
+        "--eval-episodes", "2", "--keep-checkpoints", "2", "--videos", "0",
         "--set", "batch_size=8", "--set", "num_seed_frames=20", "--set", "replay_capacity=200"]
 
 
@@ -254,11 +255,11 @@ def test_script_exits_2_with_one_line_and_no_traceback(tmp_path):
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    """A 2-chunk run (40 agent steps) at 16 px; (folder, stderr)."""
+    """A 2-chunk run (40 agent steps) at 16 px with both final-evaluation videos; (folder, stderr)."""
     folder = tmp_path_factory.mktemp("e2e") / "run"
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        rc = run.main([*TINY, "--out", str(folder)])
+        rc = run.main([*TINY, "--videos", "2", "--out", str(folder)])
     assert rc == 0, err.getvalue()
     return folder, err.getvalue()
 
@@ -303,6 +304,28 @@ def test_run_writes_final_eval_per_episode(tiny_run):
     assert set(final["per_episode"]) == {"return", "success", "contacts"}
     assert all(len(v) == 2 for v in final["per_episode"].values())
     assert final["return_mean"] == pytest.approx(np.mean(final["per_episode"]["return"]))
+
+
+def test_run_writes_gifs_of_the_final_evaluation(tiny_run):
+    folder, err = tiny_run
+    final = json.loads((folder / "eval.json").read_text())
+    assert [v["path"] for v in final["videos"]] == ["videos/final_step40_ep0.gif", "videos/final_step40_ep1.gif"]
+    assert sorted(p.name for p in (folder / "videos").iterdir()) == ["final_step40_ep0.gif", "final_step40_ep1.gif"]
+    for v in final["videos"]:
+        with Image.open(folder / v["path"]) as gif:
+            assert gif.n_frames == 11  # the reset frame and the 10 control steps
+        # The GIF replays the evaluation's own episode: same reset key, same mean actions.
+        assert v["return"] == pytest.approx(final["per_episode"]["return"][v["episode"]], rel=1e-3, abs=1e-3)
+    assert "video(s) of the final evaluation" in err
+
+
+@pytest.mark.parametrize("argv, fragments", [
+    (["--videos", "3"], ["--videos 3", "--eval-episodes (2)"]),
+    (["--videos", "-1"], ["--videos", "non-negative"]),
+])
+def test_bad_videos_count_is_refused(argv, fragments, capsys, tmp_path):
+    assert_usage_error([*TINY, *argv, "--out", str(tmp_path / "run")], capsys, *fragments)
+    assert not (tmp_path / "run").exists()
 
 
 def test_run_keeps_the_newest_checkpoints_and_reports_compile(tiny_run):
