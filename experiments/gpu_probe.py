@@ -5,8 +5,9 @@
 Rows (one JSON object per line, written as they come, so a run cut short keeps its rows):
 physics-only, camera, tactile and full env (camera + tactile + proprio) control steps/s of
 TactileReach at the given batch sizes, and DrQ-v2 updates/s (batch 256, 84 x 84, frame
-stack 3, multipath camera + tactile) for one seed, for 2 seeds under `vmap`, and for 2
-seeds under `lax.map` (one after another in one program). A measurement that runs out of
+stack 3, multipath camera + tactile) for one seed, for 2 seeds under `vmap`, for 2 seeds
+under `lax.map` (one after another in one program) and for 2 seeds under
+`vtjax.train.seed_map` (one after another, in place: the layout `make_multi_seed` trains with). A measurement that runs out of
 memory is recorded as such. `experiments/benchmark.py` is the full (CPU-first) benchmark;
 this is the short list that is worth device time.
 """
@@ -26,6 +27,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from vtjax.agents import drqv2, frame_stack, make_config  # noqa: E402
+from vtjax.train import seed_map  # noqa: E402
 
 STEPS_PER_CALL = 10
 
@@ -68,7 +70,10 @@ def env_rows(batch: int):
             yield {"what": name, "batch": batch, "error": f"{type(e).__name__}: {str(e)[:200]}"}
 
 
-def update_rows(seeds: int = 2, batch: int = 256):
+LAYOUTS = ("one", "vmap", "lax.map", "seed_map")
+
+
+def update_rows(seeds: int = 2, batch: int = 256, layouts=LAYOUTS):
     cfg = make_config("mp_drqv2")
     env = vtjax.make("tactile_reach", sensors=("camera", "tactile", "proprio"))
     spec = {**env.observation_spec, "contact": jax.ShapeDtypeStruct((), bool)}
@@ -99,8 +104,13 @@ def update_rows(seeds: int = 2, batch: int = 256):
         f"update {seeds} seeds vmap": (jax.jit(jax.vmap(upd)), lambda: (agents, keys), seeds),
         f"update {seeds} seeds lax.map": (jax.jit(lambda a, kk: jax.lax.map(lambda x: upd(*x), (a, kk))),
                                           lambda: (agents, keys), seeds),
+        # The layout make_multi_seed trains with: a fori_loop over seeds, each slice updated in place.
+        f"update {seeds} seeds seed_map": (jax.jit(lambda a, kk: _seed_map_update(upd, a, kk)),
+                                           lambda: (agents, keys), seeds),
     }
-    for name, (fn, args, n) in cases.items():
+    for layout in layouts:  # in the order asked for: a run cut short keeps the first rows
+        name = "update 1 seed" if layout == "one" else f"update {seeds} seeds {layout}"
+        fn, args, n = cases[name]
         state = args()
         t0 = time.perf_counter()
         state = jax.block_until_ready(fn(*state))
@@ -115,11 +125,22 @@ def update_rows(seeds: int = 2, batch: int = 256):
                "note": "updates/s summed over seeds"}
 
 
+def _seed_map_update(upd, agents, keys):
+    """`upd` of every seed through vtjax.train.seed_map (keys ride along as raw key data)."""
+    def one(state):
+        agent, data = state
+        return (upd(agent, jax.random.wrap_key_data(data)), data), jnp.zeros(())
+    (agents, _), _ = seed_map(one, (agents, jax.random.key_data(keys)))
+    return agents
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=pathlib.Path, required=True, help="JSON-lines file of results")
     p.add_argument("--batch", default="1024,4096", help="env batch sizes (default: 1024,4096)")
     p.add_argument("--update-batch", type=int, default=256, help="DrQ-v2 update batch (default: 256)")
+    p.add_argument("--layouts", default=",".join(LAYOUTS),
+                   help=f"comma list of update seed layouts, measured in this order (default: {','.join(LAYOUTS)})")
     p.add_argument("--skip", default="", help="comma list of parts to skip: env, update")
     args = p.parse_args(argv)
     skip = set(args.skip.split(","))
@@ -128,7 +149,10 @@ def main(argv=None) -> int:
     rows = [header]
     parts = []
     if "update" not in skip:
-        parts.append(update_rows(batch=args.update_batch))
+        layouts = tuple(args.layouts.split(","))
+        if not set(layouts) <= set(LAYOUTS):
+            p.error(f"unknown --layouts {args.layouts!r}; valid: {', '.join(LAYOUTS)}")
+        parts.append(update_rows(batch=args.update_batch, layouts=layouts))
     if "env" not in skip:
         parts.extend(env_rows(int(b)) for b in args.batch.split(","))
     with open(args.out, "a") as f:
