@@ -48,6 +48,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=pathlib.Path, help="folder for the PNGs (default: a new temporary folder)")
     p.add_argument("--steps", type=int, default=2000, help="agent steps to train (default: 2000)")
     args = p.parse_args(argv)
+    if args.steps <= 0:
+        p.error(f"--steps must be a positive integer, got {args.steps}")
     out = args.out or pathlib.Path(tempfile.mkdtemp(prefix="vtjax-quickstart-"))
     out.mkdir(parents=True, exist_ok=True)
     cache = os.environ.get("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "vtjax" / "jax"))

@@ -864,10 +864,18 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
     final = {"step": step, "seed": cfg.seed, "episodes": len(np.asarray(last_result["return"])),
              **{k.removeprefix("eval_"): v for k, v in _eval_summary(last_result).items()},
              "per_episode": {k: np.asarray(v).tolist() for k, v in last_result.items()}}
-    if opts.videos:
-        final["videos"] = _write_videos(ts.agent, video_env or make_env(cfg), jax.random.fold_in(k_eval, step),
-                                        cfg.eval_episodes, opts.videos, run_dir, step)
     _write_json(run_dir / EVAL_FILE, final)
+    if opts.videos:
+        # After eval.json: a video that cannot be made (a missing Pillow, a full disk) costs the
+        # GIFs and a warning, not the trained run's results.
+        try:
+            final["videos"] = _write_videos(ts.agent, video_env or make_env(cfg), jax.random.fold_in(k_eval, step),
+                                            cfg.eval_episodes, opts.videos, run_dir, step)
+        except Exception as e:  # noqa: BLE001
+            final["videos_error"] = f"{type(e).__name__}: {(str(e).splitlines() or [''])[0]}"
+            _log(f"{position}warning: no videos of the final evaluation ({final['videos_error']}); eval.json and the "
+                 "checkpoints are complete")
+        _write_json(run_dir / EVAL_FILE, final)
     return final
 
 

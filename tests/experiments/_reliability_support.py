@@ -133,4 +133,4 @@ def fake_make_train(cfg):
 
 
 FAST = ["--chunk-steps", "20", "--eval-every", "40", "--eval-episodes", "3", "--image-size", "16", "--horizon", "10",
-        "--checkpoint-every", "20", "--keep-checkpoints", "3"]
+        "--checkpoint-every", "20", "--keep-checkpoints", "3", "--videos", "0"]

@@ -55,7 +55,7 @@ pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptio
 FAST = support.FAST
 REAL = ["--image-size", "16", "--horizon", "10", "--chunk-steps", "10", "--num-envs", "2", "--steps", "160",
         "--eval-every", "80", "--eval-episodes", "2", "--checkpoint-every", "20", "--keep-checkpoints", "2",
-        "--set", "batch_size=8", "--set", "num_seed_frames=20", "--set", "replay_capacity=200",
+        "--videos", "0", "--set", "batch_size=8", "--set", "num_seed_frames=20", "--set", "replay_capacity=200",
         "--set", "hidden_dim=32", "--set", "feature_dim=16"]
 REAL_STEPS = list(range(20, 161, 20))
 
@@ -561,3 +561,18 @@ def test_sigkill_at_random_moments_then_resume_loses_and_duplicates_nothing(refe
     assert not _tmp_dirs(folder) and not list(folder.rglob("*.tmp"))
     record = json.loads((folder / "config.json").read_text())
     assert len(record["resumed"]) >= 4  # every resume that got past its checks is recorded
+
+
+def test_videos_that_fail_cost_only_the_videos(fake, capsys, tmp_path, monkeypatch):
+    def no_disk(*args, **kwargs):
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(run, "_write_videos", no_disk)
+    out = tmp_path / "r"
+    rc, err = call([*FAST, "--steps", "40", "--videos", "1", "--out", str(out)], capsys)
+    assert rc == 0, err
+    final = json.loads((out / "eval.json").read_text())
+    assert final["step"] == 40 and len(final["per_episode"]["return"]) == 3
+    assert final["videos_error"] == "OSError: No space left on device" and "videos" not in final
+    assert "warning: no videos of the final evaluation (OSError: No space left on device)" in err
+    assert "Traceback" not in err

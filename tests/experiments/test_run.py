@@ -333,6 +333,19 @@ def test_run_keeps_the_newest_checkpoints_and_reports_compile(tiny_run):
     with ckpt.Checkpoints(folder / "checkpoints", create=False) as c:
         assert c.steps() == [20, 40]
     assert "compiled in" in err and "eval return" in err and "Traceback" not in err
+    # Each evaluation line carries the progress: step of total, training rate and time left.
+    evals = [line for line in err.splitlines() if "eval return" in line]
+    assert len(evals) == 2 and all("steps/s training, ETA " in line for line in evals)
+    assert evals[0].split("step ")[1].startswith("20/40") and evals[1].rstrip().endswith("ETA 0:00")
+
+
+def test_eta_counts_the_chunks_and_evaluations_left():
+    # 1,000 steps left at 100 per chunk (10 chunks of 2 s) and evaluations every 500 steps plus
+    # the final one (3 of 5 s).
+    assert run._eta(1000, 100, 2.0, 500, 5.0) == pytest.approx(35.0)
+    assert run._eta(150, 100, 2.0, 500, 5.0) == pytest.approx(2 * 2.0 + 5.0)
+    assert run._eta(0, 100, 2.0, 500, 5.0) == 0.0
+    assert (run._format_s(65), run._format_s(3725), run._format_s(59.6)) == ("1:05", "1:02:05", "1:00")
 
 
 def test_load_agent_restores_the_newest_agent(tiny_run):
@@ -420,7 +433,8 @@ def _fake_make_train(cfg):
     return _Trainer(cfg, jax.jit(init), jax.jit(train_chunk, donate_argnums=0), jax.jit(evaluate), cfg.chunk_steps)
 
 
-FAST = ["--chunk-steps", "20", "--eval-every", "40", "--eval-episodes", "3", "--image-size", "16", "--horizon", "10"]
+FAST = ["--chunk-steps", "20", "--eval-every", "40", "--eval-episodes", "3", "--image-size", "16", "--horizon", "10",
+        "--videos", "0"]
 
 
 @pytest.fixture
