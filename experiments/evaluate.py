@@ -365,10 +365,9 @@ def _run(argv) -> int:
         t1 = time.perf_counter()
         frames = videos_lib.rollout_frames(loaded.agents[best], ev.env_of(video_protocol), keys[:args.videos],
                                            camera_size=args.video_size)
-        paths = videos_lib.write_gifs(frames, args.run_dir / VIDEO_DIR, prefix=f"{video_protocol}_seed{best}")
-        videos = [{"path": str(p.relative_to(args.run_dir)), "protocol": video_protocol, "seed": best, "episode": i,
-                   "return": float(frames["return"][i])} for i, p in enumerate(paths)]
-        _log(f"wrote {len(paths)} GIF(s) to {args.run_dir / VIDEO_DIR} ({time.perf_counter() - t1:.1f} s)")
+        videos = [{**r, "protocol": video_protocol, "seed": best} for r in videos_lib.write_gif_records(
+            frames, args.run_dir, VIDEO_DIR, prefix=f"{video_protocol}_seed{best}")]
+        _log(f"wrote {len(videos)} GIF(s) to {args.run_dir / VIDEO_DIR} ({time.perf_counter() - t1:.1f} s)")
     record["videos"] = videos
     try:
         previous = json.loads(out.read_text()) if out.is_file() else None

@@ -144,14 +144,14 @@ def main(argv=None) -> int:
     p.add_argument("--skip", default="", help="comma list of parts to skip: env, update")
     args = p.parse_args(argv)
     skip = set(args.skip.split(","))
+    layouts = tuple(args.layouts.split(","))
+    if not set(layouts) <= set(LAYOUTS):
+        p.error(f"unknown --layouts {args.layouts!r}; valid: {', '.join(LAYOUTS)}")
     header = {"what": "machine", "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
               "backend": jax.default_backend()}
     rows = [header]
     parts = []
     if "update" not in skip:
-        layouts = tuple(args.layouts.split(","))
-        if not set(layouts) <= set(LAYOUTS):
-            p.error(f"unknown --layouts {args.layouts!r}; valid: {', '.join(LAYOUTS)}")
         parts.append(update_rows(batch=args.update_batch, layouts=layouts))
     if "env" not in skip:
         parts.extend(env_rows(int(b)) for b in args.batch.split(","))

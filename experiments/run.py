@@ -197,10 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "saved (default: --eval-every)")
     p.add_argument("--keep-checkpoints", type=_positive_int,
                    help="checkpoints kept, newest first (default: 3, or the run's with --resume)")
-    p.add_argument("--videos", type=_non_negative_int, default=1,
+    p.add_argument("--videos", type=_non_negative_int,
                    help="episodes of the final evaluation (the first N, at most --eval-episodes) written as GIFs "
-                        f"to <run>/{VIDEO_DIR}/final_step<S>_ep<i>.gif, the camera view beside the tactile imprints; "
-                        "0: none (default: 1)")
+                        f"to <run>/{VIDEO_DIR}/final_step<S>_ep<i>.gif, the camera view beside the tactile imprints, "
+                        "by each seed that trains in this command; 0: none (default: 1, or the run's with --resume)")
     p.add_argument("--out", type=pathlib.Path,
                    help="run folder, which must not exist yet unless --resume "
                         "(default: runs/<task>-<agent>-<YYYYmmdd-HHMMSS>)")
@@ -886,10 +886,9 @@ def _write_videos(agent, env, eval_key, episodes: int, count: int, run_dir: path
 
     t0 = time.perf_counter()
     frames = videos_lib.rollout_frames(agent, env, jax.random.split(eval_key, episodes)[:count])
-    paths = videos_lib.write_gifs(frames, run_dir / VIDEO_DIR, prefix=f"final_step{step}")
-    _log(f"{len(paths)} video(s) of the final evaluation in {run_dir / VIDEO_DIR} ({time.perf_counter() - t0:.1f} s)")
-    return [{"path": str(p.relative_to(run_dir)), "episode": i, "return": float(frames["return"][i])}
-            for i, p in enumerate(paths)]
+    records = videos_lib.write_gif_records(frames, run_dir, VIDEO_DIR, prefix=f"final_step{step}")
+    _log(f"{len(records)} video(s) of the final evaluation in {run_dir / VIDEO_DIR} ({time.perf_counter() - t0:.1f} s)")
+    return records
 
 
 # ---------------------------------------------------------------------- main
@@ -908,6 +907,7 @@ def _config_record(cfg: TrainConfig, seeds, opts: RunOptions, preset: str | None
         "preset": preset,
         "checkpoint_every": opts.checkpoint_every,
         "keep_checkpoints": opts.keep,
+        "videos": opts.videos,
         "tensorboard": tb,
         "versions": _versions(),
         "git": _git(),
@@ -935,6 +935,9 @@ def _check_record(record: dict, out: pathlib.Path) -> None:
         value = record.get(key)
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or not 0 < value <= INT32_MAX):
             raise UsageError(f"{where}: \"{key}\" must be a positive integer, got {value!r}")
+    videos = record.get("videos")
+    if videos is not None and (isinstance(videos, bool) or not isinstance(videos, int) or not 0 <= videos <= INT32_MAX):
+        raise UsageError(f"{where}: \"videos\" must be a non-negative integer, got {videos!r}")
     if not isinstance(record.get("resumed", []), list):
         raise UsageError(f"{where}: \"resumed\" must be a list, got {record['resumed']!r}")
     if "agent" in record["config"] and not isinstance(record["config"]["agent"], dict):
@@ -1118,7 +1121,8 @@ def _run(argv, stop: StopFlag | None = None) -> int:
         record = None
     opts = RunOptions(checkpoint_every=args.checkpoint_every or (record or {}).get("checkpoint_every")
                       or cfg.eval_every, keep=args.keep_checkpoints or (record or {}).get("keep_checkpoints") or 3,
-                      command=[PROG, *(sys.argv[1:] if argv is None else list(argv))], videos=args.videos)
+                      command=[PROG, *(sys.argv[1:] if argv is None else list(argv))],
+                      videos=args.videos if args.videos is not None else (record or {}).get("videos", 1))
     if opts.videos > cfg.eval_episodes:
         raise UsageError(f"--videos {opts.videos}: at most --eval-episodes ({cfg.eval_episodes}) episodes of the "
                          "final evaluation can be recorded")
@@ -1149,6 +1153,7 @@ def _run(argv, stop: StopFlag | None = None) -> int:
         rec["config"].setdefault("agent", {})["num_train_steps"] = cfg.steps
         rec["checkpoint_every"] = opts.checkpoint_every
         rec["keep_checkpoints"] = opts.keep
+        rec["videos"] = opts.videos
         rec.setdefault("resumed", []).append({"command": opts.command, "time": now, "versions": _versions()})
         return rec
 

@@ -178,4 +178,13 @@ def write_gifs(frames: dict, folder: str | pathlib.Path, prefix: str = "episode"
     return paths
 
 
-__all__ = ["compose_frame", "rollout_frames", "write_gif", "write_gifs"]
+def write_gif_records(frames: dict, root: str | pathlib.Path, folder: str, prefix: str) -> list[dict]:
+    """`write_gifs` into root/folder; per GIF {"path" (relative to root), "episode", "return"},
+    the record evaluate.py and run.py keep beside their evaluations."""
+    root = pathlib.Path(root)
+    paths = write_gifs(frames, root / folder, prefix=prefix)
+    return [{"path": str(p.relative_to(root)), "episode": i, "return": float(frames["return"][i])}
+            for i, p in enumerate(paths)]
+
+
+__all__ = ["compose_frame", "rollout_frames", "write_gif", "write_gif_records", "write_gifs"]

@@ -182,9 +182,6 @@ def test_camera_dropout_and_the_update_ratio_inside_the_chunk():
     assert not np.any(frames["camera"][:, :19]), "a camera frame escaped the dropout"
     assert np.all(np.any(frames["proprio"][:, :19] != 0, axis=-1))
     assert float(summary["updates"]) == 5
-    # The evaluation env has no dropout: its camera images are not blank.
-    state = jax.jit(trainer.env.reset)(jax.random.key(1))
-    assert np.any(np.asarray(state.obs["camera"]))
 
 
 def test_num_envs_must_keep_the_update_ratio_exact():

@@ -298,8 +298,9 @@ def make_multi_seed(trainer: Trainer, seeds: int) -> MultiSeedTrainer:
     The chunk runs the seeds one after another inside one program (`seed_map`), so each seed
     computes exactly what `trainer.train_chunk` computes alone (tests/test_train.py checks
     it). Batching seeds with `vmap` instead is not offered: on a GPU its convolutions become
-    grouped convolutions (gpu_probe.py on an H100: 2.8x slower than sequential seeds; the
-    issue's H200 measurement: 2.3x), and on XLA CPU (jax 0.10.2) the vmapped network initialisation
+    grouped convolutions (gpu_probe.py on an H100, 2 seeds: 62 updates/s in all under vmap,
+    against 171 for one seed alone and 163 under lax.map, i.e. 2.6-2.8x slower; the issue's
+    H200 figure: 2.3x), and on XLA CPU (jax 0.10.2) the vmapped network initialisation
     deadlocked. `init` and `evaluate` call the single-seed functions per seed (already
     compiled) and stack or split the results.
     """

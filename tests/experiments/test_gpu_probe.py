@@ -26,7 +26,8 @@ def test_seed_map_update_equals_vmap_of_the_same_update():
     assert not np.allclose(np.asarray(got["w"][0]), np.asarray(got["w"][1]))  # each seed its own key
 
 
-def test_unknown_layout_is_refused(tmp_path):
-    rc, _, err = call(probe.main, ["--out", tmp_path / "p.jsonl", "--skip", "env", "--layouts", "one,pmap"])
+@pytest.mark.parametrize("skip", ["env", "env,update"])
+def test_unknown_layout_is_refused(tmp_path, skip):
+    rc, _, err = call(probe.main, ["--out", tmp_path / "p.jsonl", "--skip", skip, "--layouts", "one,pmap"])
     assert rc == 2 and "unknown --layouts 'one,pmap'" in err and "seed_map" in err
     assert not (tmp_path / "p.jsonl").exists()

@@ -29,4 +29,4 @@ def test_every_flag_has_help_with_its_default(name):
 
 def test_run_help_names_the_videos_flag_and_its_folder():
     texts = _help_texts(load_script("run").build_parser())
-    assert "videos/final_step<S>_ep<i>.gif" in texts["--videos"] and "(default: 1)" in texts["--videos"]
+    assert "videos/final_step<S>_ep<i>.gif" in texts["--videos"] and "(default: 1, or the run's with --resume)" in texts["--videos"]

@@ -482,6 +482,10 @@ def test_resume_of_several_seeds_continues_each_and_starts_missing_ones(fake, ca
     assert [r["step"] for r in _rows(out / "seed_0")[0]] == [20, 40, 60]
     assert [r["step"] for r in _rows(out / "seed_1")[0]] == [20, 40, 60]
     assert "resumed" in err and "initialised" in err
+    # The run's --videos 0 holds for the resume too: no GIFs, no video program.
+    assert json.loads((out / "config.json").read_text())["videos"] == 0
+    for d in (out / "seed_0", out / "seed_1"):
+        assert not (d / "videos").exists() and "videos_error" not in json.loads((d / "eval.json").read_text())
 
 
 def test_resume_of_a_finished_run_skips_it(fake, capsys, tmp_path):
