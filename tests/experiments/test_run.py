@@ -255,11 +255,12 @@ def test_script_exits_2_with_one_line_and_no_traceback(tmp_path):
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    """A 2-chunk run (40 agent steps) at 16 px with both final-evaluation videos; (folder, stderr)."""
+    """A 2-chunk run (40 agent steps) at 16 px with a final-evaluation video; (folder, stderr).
+    (One video: the same program as conftest's evaluate.py GIF, so the compilation cache has it.)"""
     folder = tmp_path_factory.mktemp("e2e") / "run"
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        rc = run.main([*TINY, "--videos", "2", "--out", str(folder)])
+        rc = run.main([*TINY, "--videos", "1", "--out", str(folder)])
     assert rc == 0, err.getvalue()
     return folder, err.getvalue()
 
@@ -309,8 +310,8 @@ def test_run_writes_final_eval_per_episode(tiny_run):
 def test_run_writes_gifs_of_the_final_evaluation(tiny_run):
     folder, err = tiny_run
     final = json.loads((folder / "eval.json").read_text())
-    assert [v["path"] for v in final["videos"]] == ["videos/final_step40_ep0.gif", "videos/final_step40_ep1.gif"]
-    assert sorted(p.name for p in (folder / "videos").iterdir()) == ["final_step40_ep0.gif", "final_step40_ep1.gif"]
+    assert [v["path"] for v in final["videos"]] == ["videos/final_step40_ep0.gif"]
+    assert sorted(p.name for p in (folder / "videos").iterdir()) == ["final_step40_ep0.gif"]
     for v in final["videos"]:
         with Image.open(folder / v["path"]) as gif:
             assert gif.n_frames == 11  # the reset frame and the 10 control steps
@@ -380,7 +381,8 @@ def test_resume_continues_from_the_checkpoint_without_duplicate_rows(tiny_run, c
     # A row written after the newest checkpoint (a crash before it was saved) is dropped.
     with (folder / "metrics.jsonl").open("a") as f:
         f.write(json.dumps({**before[-1], "step": 60}) + "\n")
-    rc, err = call(["--resume", str(folder), "--steps", "60"], capsys)
+    # No video: a restored agent's rollout is a program of its own (~75 s to compile here).
+    rc, err = call(["--resume", str(folder), "--steps", "60", "--videos", "0"], capsys)
     assert rc == 0, err
     assert "resumed" in err and "at step 40" in err
     jsonl, csv_rows = _rows(folder)
