@@ -56,7 +56,7 @@ from tqdm import tqdm  # noqa: E402
 from vtjax import checkpoint as ckpt  # noqa: E402
 from vtjax.agents import replay as replay_lib  # noqa: E402
 from vtjax.agents.config import SENSORS, TRAIN_DR, VARIANTS, AgentConfig  # noqa: E402
-from vtjax.train import TrainConfig, check_config, make_env, make_train  # noqa: E402
+from vtjax.train import TrainConfig, check_config, make_train  # noqa: E402
 
 from runfolders import VIDEO_DIR  # noqa: E402
 
@@ -726,8 +726,7 @@ def _nonfinite_quantity(summary: dict, agent) -> str | None:
 
 
 def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions, resume: bool,
-              position: str = "", on_start=lambda: None, template=None, stop: StopFlag | None = None,
-              video_env=None) -> dict:
+              position: str = "", on_start=lambda: None, template=None, stop: StopFlag | None = None) -> dict:
     """Trains one seed in `run_dir` to cfg.steps; returns the final evaluation (eval.json).
 
     With `resume`, restores the newest checkpoint first (CheckpointError if it cannot) and
@@ -736,8 +735,8 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
     (``jax.eval_shape(trainer.init, key)``; computed if None). `stop`: a StopFlag; once set,
     the run saves a checkpoint after its chunk and raises Stopped. Non-finite values after a
     chunk raise NonFinite, with that chunk neither logged nor saved. With `opts.videos` > 0,
-    the first `opts.videos` episodes of the final evaluation are replayed in `video_env` (the
-    evaluation env, `make_env(cfg)`; built if None) and written as GIFs to `run_dir/videos/`.
+    the first `opts.videos` episodes of the final evaluation are replayed in the trainer's
+    evaluation env and written as GIFs to `run_dir/videos/`.
     """
     t_start = time.perf_counter()
     k_init, k_eval = jax.random.split(jax.random.key(cfg.seed))
@@ -869,8 +868,8 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
         # After eval.json: a video that cannot be made (a missing Pillow, a full disk) costs the
         # GIFs and a warning, not the trained run's results.
         try:
-            final["videos"] = _write_videos(ts.agent, video_env or make_env(cfg), jax.random.fold_in(k_eval, step),
-                                            cfg.eval_episodes, opts.videos, run_dir, step)
+            final["videos"] = _write_videos(ts.agent, trainer, jax.random.fold_in(k_eval, step), opts.videos,
+                                            run_dir, step)
         except Exception as e:  # noqa: BLE001
             final["videos_error"] = f"{type(e).__name__}: {(str(e).splitlines() or [''])[0]}"
             _log(f"{position}warning: no videos of the final evaluation ({final['videos_error']}); eval.json and the "
@@ -879,13 +878,15 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
     return final
 
 
-def _write_videos(agent, env, eval_key, episodes: int, count: int, run_dir: pathlib.Path, step: int) -> list[dict]:
-    """GIFs of the first `count` episodes of the evaluation with `eval_key` (the same reset keys,
-    so the same episodes); their paths (relative to run_dir) and returns."""
+def _write_videos(agent, trainer, eval_key, count: int, run_dir: pathlib.Path, step: int) -> list[dict]:
+    """GIFs of the first `count` episodes of `trainer.evaluate` with `eval_key`, replayed in its
+    env (the same reset keys, so the same episodes); their paths (relative to run_dir) and returns.
+    One env for every seed, so the video program compiles once."""
     import videos as videos_lib  # Pillow and the GIF code only when videos are asked for
 
     t0 = time.perf_counter()
-    frames = videos_lib.rollout_frames(agent, env, jax.random.split(eval_key, episodes)[:count])
+    keys = jax.random.split(eval_key, trainer.config.eval_episodes)[:count]
+    frames = videos_lib.rollout_frames(agent, trainer.eval_env, keys)
     records = videos_lib.write_gif_records(frames, run_dir, VIDEO_DIR, prefix=f"final_step{step}")
     _log(f"{len(records)} video(s) of the final evaluation in {run_dir / VIDEO_DIR} ({time.perf_counter() - t0:.1f} s)")
     return records
@@ -931,13 +932,11 @@ def _check_record(record: dict, out: pathlib.Path) -> None:
                               or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= INT32_MAX
                                      for s in seeds) or len(set(seeds)) != len(seeds)):
         raise UsageError(f"{where}: \"seeds\" must be a list of distinct non-negative integers, got {seeds!r}")
-    for key in ("checkpoint_every", "keep_checkpoints"):
+    for key, low, what in (("checkpoint_every", 1, "positive"), ("keep_checkpoints", 1, "positive"),
+                           ("videos", 0, "non-negative")):
         value = record.get(key)
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or not 0 < value <= INT32_MAX):
-            raise UsageError(f"{where}: \"{key}\" must be a positive integer, got {value!r}")
-    videos = record.get("videos")
-    if videos is not None and (isinstance(videos, bool) or not isinstance(videos, int) or not 0 <= videos <= INT32_MAX):
-        raise UsageError(f"{where}: \"videos\" must be a non-negative integer, got {videos!r}")
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or not low <= value <= INT32_MAX):
+            raise UsageError(f"{where}: \"{key}\" must be a {what} integer, got {value!r}")
     if not isinstance(record.get("resumed", []), list):
         raise UsageError(f"{where}: \"resumed\" must be a list, got {record['resumed']!r}")
     if "agent" in record["config"] and not isinstance(record["config"]["agent"], dict):
@@ -1171,7 +1170,6 @@ def _run(argv, stop: StopFlag | None = None) -> int:
                  f"{cfg.steps} steps, seeds {list(seeds)}); trainer built in {build_s:.1f} s; train state "
                  f"{_gb(mem['state'])} ({avail}); TensorBoard: {tb}")
 
-    video_env = make_env(cfg) if opts.videos else None  # one env: the video program compiles once
     finals = {}
     try:
         for i, (seed, run_dir) in enumerate(zip(seeds, dirs)):
@@ -1198,7 +1196,7 @@ def _run(argv, stop: StopFlag | None = None) -> int:
 
             try:
                 finals[seed] = train_run(trainer, seed_cfg, run_dir, opts, resume=resume_this, position=position,
-                                         on_start=on_start, template=template, stop=stop, video_env=video_env)
+                                         on_start=on_start, template=template, stop=stop)
             except ckpt.CheckpointError as e:
                 raise UsageError(f"--resume: {e}") from None
     except Stopped as e:

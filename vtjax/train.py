@@ -88,6 +88,7 @@ class Trainer(NamedTuple):
     train_chunk: Callable[[TrainState], tuple[TrainState, dict]]
     evaluate: Callable[[drqv2.AgentState, jax.Array], dict]
     iterations_per_chunk: int
+    eval_env: Any = None  # the env `evaluate` runs (no training randomisation)
 
 
 def env_frame(obs: dict, contact: jax.Array) -> dict:
@@ -211,7 +212,7 @@ def make_train(cfg: TrainConfig) -> Trainer:
 
     return Trainer(config=cfg, env=env, init=jax.jit(init), train_chunk=jax.jit(train_chunk, donate_argnums=0),
                    evaluate=jax.jit(lambda agent, key: evaluate(agent, eval_env, key, cfg.eval_episodes)),
-                   iterations_per_chunk=iters)
+                   iterations_per_chunk=iters, eval_env=eval_env)
 
 
 def evaluate(agent: drqv2.AgentState, env, key: jax.Array, episodes: int, dr=None) -> dict:
