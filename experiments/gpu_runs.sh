@@ -55,8 +55,10 @@ start_next() {  # 0 while a run is going (started now or before), 1 once all hav
   done
   return 1
 }
-small() { tar cf "$OUT/.small.tmp" --exclude=policy.npz -C "$(dirname "$d")" "$(basename "$d")" 2> /dev/null \
-  && mv "$OUT/.small.tmp" "$OUT/small.tar"; }
+small() {  # tar's status 1 is "a file changed as it was read" (a log being written): still an archive
+  tar cf "$OUT/.small.tmp" --exclude=policy.npz -C "$(dirname "$d")" "$(basename "$d")" 2> /dev/null
+  [ $? -le 1 ] && mv "$OUT/.small.tmp" "$OUT/small.tar"
+}
 pack() {
   local n=$OUT/p$(date +%s%N) o
   mkdir -p "$n"
