@@ -19,6 +19,7 @@
 # are installed there first. Exit status 2 on bad arguments.
 set -u
 usage() { echo "usage: $0 POLL_SECONDS AGENT:SEED[:STEPS] ..." >&2; exit 2; }
+case ${1:-} in -h|--help) sed -n '2,/^set -u/{/^set -u/d;s/^# \{0,1\}//;p}' "$0"; exit 0;; esac
 [ $# -ge 2 ] || usage
 poll=$1; shift
 case $poll in ''|*[!0-9]*) echo "POLL_SECONDS must be a whole number of seconds, got '$poll'" >&2; exit 2;; esac

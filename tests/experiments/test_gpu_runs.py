@@ -100,3 +100,10 @@ def test_bad_arguments_exit_2_and_start_nothing(tmp_path, args, message):
     r = _call(env, *args, cwd=tmp_path)
     assert r.returncode == 2 and message in r.stderr
     assert not (tmp_path / "runs").exists() and not (tmp_path / "out").exists()
+
+
+def test_help_prints_the_usage_and_starts_nothing(tmp_path):
+    env = _env(tmp_path, life_s=0)
+    r = _call(env, "--help", cwd=tmp_path)
+    assert r.returncode == 0 and "POLL_SECONDS AGENT:SEED[:STEPS]" in r.stdout and "set -u" not in r.stdout
+    assert not (tmp_path / "runs").exists()
