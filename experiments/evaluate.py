@@ -361,7 +361,7 @@ def _run(argv) -> int:
         import videos as videos_lib
 
         best = record["best_seed"]
-        keys = jax.random.split(protocol_key(jax.random.key(args.seed), video_protocol), args.best_episodes)
+        keys = train.episode_keys(protocol_key(jax.random.key(args.seed), video_protocol), args.best_episodes)
         t1 = time.perf_counter()
         frames = videos_lib.rollout_frames(loaded.agents[best], ev.env_of(video_protocol), keys[:args.videos],
                                            camera_size=args.video_size)

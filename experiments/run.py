@@ -56,7 +56,7 @@ from tqdm import tqdm  # noqa: E402
 from vtjax import checkpoint as ckpt  # noqa: E402
 from vtjax.agents import replay as replay_lib  # noqa: E402
 from vtjax.agents.config import SENSORS, TRAIN_DR, VARIANTS, AgentConfig  # noqa: E402
-from vtjax.train import TrainConfig, check_config, make_train  # noqa: E402
+from vtjax.train import TrainConfig, check_config, episode_keys, make_train  # noqa: E402
 
 from runfolders import VIDEO_DIR  # noqa: E402
 
@@ -885,7 +885,7 @@ def _write_videos(agent, trainer, eval_key, count: int, run_dir: pathlib.Path, s
     import videos as videos_lib  # Pillow and the GIF code only when videos are asked for
 
     t0 = time.perf_counter()
-    keys = jax.random.split(eval_key, trainer.config.eval_episodes)[:count]
+    keys = episode_keys(eval_key, trainer.config.eval_episodes)[:count]
     frames = videos_lib.rollout_frames(agent, trainer.eval_env, keys)
     records = videos_lib.write_gif_records(frames, run_dir, VIDEO_DIR, prefix=f"final_step{step}")
     _log(f"{len(records)} video(s) of the final evaluation in {run_dir / VIDEO_DIR} ({time.perf_counter() - t0:.1f} s)")

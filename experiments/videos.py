@@ -4,12 +4,12 @@
     paths = write_gifs(frames, "runs/x/videos", prefix="same_seed0")
 
 `rollout_frames` plays the agent's mean action, as `vtjax.train.evaluate` does, from the
-reset keys it is given: with `jax.random.split(key, episodes)[:n]` of an evaluation's key,
+reset keys it is given: with `vtjax.train.episode_keys(key, episodes)[:n]` of an evaluation's key,
 the GIFs show the first n episodes of that evaluation. Each GIF frame holds the camera
 image (what the agent sees, or a render at `camera_size`) and one imprint per tactile pad
 (inferno colour map: black = no contact, yellow = the full 4 mm membrane), every image
 scaled up with nearest-neighbour pixels, under a caption with the step, the return so far
-and the contact flag. Used by `experiments/evaluate.py --videos N`.
+and the contact flag. Used by `experiments/evaluate.py --videos N` and `experiments/run.py --videos N`.
 """
 
 from __future__ import annotations

@@ -88,7 +88,7 @@ class Trainer(NamedTuple):
     train_chunk: Callable[[TrainState], tuple[TrainState, dict]]
     evaluate: Callable[[drqv2.AgentState, jax.Array], dict]
     iterations_per_chunk: int
-    eval_env: Any = None  # the env `evaluate` runs (no training randomisation)
+    eval_env: Any  # the env `evaluate` runs (no training randomisation)
 
 
 def env_frame(obs: dict, contact: jax.Array) -> dict:
@@ -215,6 +215,12 @@ def make_train(cfg: TrainConfig) -> Trainer:
                    iterations_per_chunk=iters, eval_env=eval_env)
 
 
+def episode_keys(key: jax.Array, episodes: int) -> jax.Array:
+    """The reset key of each of `evaluate(agent, env, key, episodes)`'s episodes: replaying
+    the first m of them (videos) replays those very episodes."""
+    return jax.random.split(key, episodes)
+
+
 def evaluate(agent: drqv2.AgentState, env, key: jax.Array, episodes: int, dr=None) -> dict:
     """`episodes` full episodes of `env` in parallel with the deterministic (mean) action.
 
@@ -227,7 +233,7 @@ def evaluate(agent: drqv2.AgentState, env, key: jax.Array, episodes: int, dr=Non
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     if dr is not None:
         env = env.with_dr(dr)
-    state = jax.vmap(env.reset)(jax.random.split(key, episodes))
+    state = jax.vmap(env.reset)(episode_keys(key, episodes))
     frames = frame_stack.init(env_frame(state.obs, state.info["contact"]), agent.config.frame_stack)
 
     def body(carry, _):
