@@ -6,14 +6,15 @@
 
 Writes into --out (default: the single PATH given, else the current folder):
 - learning_curves_<task>.png (Fig. 5): evaluation return over agent steps, one line per run
-  (the mean over its seeds) with a band: min-max over seeds (--band minmax, the default) or
+  (the mean over its seeds, on the steps all its seeds reached) with a band: min-max over seeds (--band minmax, the default) or
   mean ± std over seeds (--band std); a run of one seed gets ± std over its evaluation
   episodes. The paper's Table I training number of the run's column is a dashed line.
 - contacts_<task>.png (Fig. 4): tactile contact steps per training episode over agent steps
   (chunks in which an episode ended), same bands.
-- robustness_<task>.png (Fig. 6 and 7): for runs with an evaluation.json
-  (experiments/evaluate.py), the best seed's return in Same, DR Dynamics and DR Visual, mean
-  with std error bars, grouped by run.
+- robustness_<task>.png (Fig. 6 and 7): for runs with a protocol evaluation (evaluation.json of
+  experiments/evaluate.py, or protocol.json of learning_curve.py), the return in Same, DR
+  Dynamics and DR Visual of the best seed among those evaluated, mean with std error bars,
+  grouped by run; each bar's label names the seed and step.
 
 PATHs may be run folders or folders holding them (searched recursively). Run folders of
 experiments/run.py (metrics.jsonl, seed_N/) and of experiments/learning_curve.py (metrics.csv,
@@ -160,8 +161,8 @@ def robustness(runs: list[Run], out: pathlib.Path, dpi: int) -> list[pathlib.Pat
         ax.set_xticks(range(len(evaluated)))
         ax.set_xticklabels([f"{r.label}\nseed {e.get('best_seed')}, step {e.get('best_step')}" for r, e in evaluated],
                            fontsize=7)
-        ax.set(ylabel="evaluation return (best seed, mean ± std)",
-               title=f"{TASK_LABELS.get(task, task)}: robustness of the best seed")
+        ax.set(ylabel="evaluation return (mean ± std over episodes)",
+               title=f"{TASK_LABELS.get(task, task)}: robustness of each agent's best seed with a protocol evaluation")
         ax.legend(fontsize=7)
         ax.grid(axis="y", alpha=0.3)
         fig.tight_layout()

@@ -216,14 +216,22 @@ def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
                                  f"{evaluation.get('best_step') or '/'.join(map(str, steps))}: Training row from its "
                                  f"last evaluation in eval.json, {rows_from}")
                 else:
-                    among = "" if len(with_protocol) >= len(run.seeds) else (
-                        " among the seeds with a protocol.json: " + ", ".join(map(str, with_protocol)) + "; "
-                        + ", ".join(str(s) for s in run.seeds if s not in with_protocol) + " without one")
-                    rows_from = (f"Same/DR rows from the protocol.json of the best seed "
-                                 f"({evaluation.get('best_seed')}, highest last evaluation{among})" if with_protocol
-                                 else "no seed has a protocol.json, so no Same/DR rows")
+                    without = ", ".join(str(s) for s in run.seeds if s not in with_protocol)
+                    if len(with_protocol) == 1 and without:
+                        rows_from = (f"Same/DR rows from the protocol.json of seed {evaluation.get('best_seed')}, the "
+                                     f"only seed with one ({without} without one, so no best-seed choice)")
+                    elif with_protocol:
+                        among = "" if not without else (" among the seeds with a protocol.json: "
+                                                         + ", ".join(map(str, with_protocol)) + "; " + without
+                                                         + " without one")
+                        rows_from = (f"Same/DR rows from the protocol.json of the best seed "
+                                     f"({evaluation.get('best_seed')}, highest last evaluation{among})")
+                    else:
+                        rows_from = "no seed has a protocol.json, so no Same/DR rows"
+                    at = ", ".join(f"{v.get('step')} (seed {s})" for s, v in (evaluation.get("seeds") or {}).items()
+                                   if isinstance(v, dict))
                     notes.append(f"{where}: {folders} (experiments/learning_curve.py, one folder per seed), "
-                                 f"{n_seeds} seeds at step {'/'.join(map(str, steps))}: Training row from each "
+                                 f"{n_seeds} seeds, last evaluations at steps {at}: Training row from each "
                                  f"seed's last evaluation in eval.json, {rows_from}")
             else:
                 notes.append(f"{where}: {run.path}, {n_seeds} seed(s) at step {'/'.join(map(str, steps))} "

@@ -64,7 +64,7 @@ def test_plots_of_the_results_layout(tmp_path):
     assert sorted(r.column for r in runs) == ["tp_mp", "vp_mp", "vtp_mp", "vtp_tac_gate"]
     # evaluations per seed: every 10k steps to 100k; the VTP seed-1 runs were cut short at 90k / 98k
     assert {r.column: [len(c.eval_steps) for c in r.curves()] for r in runs} == {
-        "tp_mp": [11], "vp_mp": [11], "vtp_mp": [11, 10], "vtp_tac_gate": [11, 10]}
+        "tp_mp": [11], "vp_mp": [11], "vtp_mp": [11, 10, 11], "vtp_tac_gate": [11, 10, 11]}
 
 
 def test_robustness_bars_of_a_results_run_with_protocol_json(tmp_path):

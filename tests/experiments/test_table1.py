@@ -75,11 +75,11 @@ def test_results_layout_fills_the_training_row(tmp_path):
     assert rc == 0, err
     row = next(line for line in out.splitlines() if line.startswith("| TactileReach"))
     cells = [c.strip() for c in row.strip("|").split("|")]
-    # VTP MP: every seed folder's last evaluation, pooled (seed 0 at 100k, seed 1 cut short at 90k)
+    # VTP MP: every seed folder's last evaluation, pooled (seeds 0 and 2 at 100k, seed 1 cut short at 90k)
     last = [x for folder in sorted((ROOT / "experiments/results/tactile_reach").glob("mp_drqv2_seed*")) +
             [ROOT / "experiments/results/tactile_reach/mp_drqv2"]
             for x in json.loads((folder / "eval.json").read_text())[-1]["return"]]
-    assert len(last) == 10
+    assert len(last) == 15
     assert _fmt(float(np.mean(last)), float(np.std(last))) in cells
     assert "Training row from" in out
 
@@ -155,6 +155,15 @@ def test_results_folders_of_several_seeds_form_one_run(tmp_path):
     assert training[col] == _fmt(float(np.mean(every)), float(np.std(every)))
     assert same[col] == "222 ± 0"
     assert "3 seeds" in out and "among the seeds with a protocol.json: 0, 1; 2 without one" in out
+    assert "last evaluations at steps 100000 (seed 0), 100000 (seed 1), 100000 (seed 2)" in out
+    # one seed with a protocol.json among several: its rows, and the note says no choice was made
+    (root / "mp_drqv2" / "protocol.json").unlink()
+    rc, out, err = call(table1.main, [root, "--tasks", "tactile_reach", "--columns", "vtp_mp", "--out", tmp_path / "w"])
+    assert rc == 0, err
+    same = next(r for r in ([c.strip() for c in line.strip("|").split("|")] for line in out.splitlines()
+                            if line.startswith("| ")) if r[1] == "Same" and r[2] == "vtjax")
+    assert same[col] == "222 ± 0"
+    assert "protocol.json of seed 1, the only seed with one (0, 2 without one, so no best-seed choice)" in out
     shutil.rmtree(old)
 
     # A repeated seed is not merged: the two folders stay separate runs and one is chosen.
