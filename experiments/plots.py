@@ -6,9 +6,9 @@
 
 Writes into --out (default: the single PATH given, else the current folder):
 - learning_curves_<task>.png (Fig. 5): evaluation return over agent steps, one line per run
-  (the mean over its seeds, on the steps all its seeds reached) with a band: min-max over seeds (--band minmax, the default) or
-  mean ± std over seeds (--band std); a run of one seed gets ± std over its evaluation
-  episodes. The paper's Table I training number of the run's column is a dashed line.
+  (the mean over its seeds, on the steps all its seeds reached) with a band: min-max over
+  seeds (--band minmax, the default) or mean ± std over seeds (--band std); a run of one seed
+  gets ± std over its evaluation episodes. The paper's Table I training number of the run's column is a dashed line.
 - contacts_<task>.png (Fig. 4): tactile contact steps per training episode over agent steps
   (chunks in which an episode ended), same bands.
 - robustness_<task>.png (Fig. 6 and 7): for runs with a protocol evaluation (evaluation.json of

@@ -18,6 +18,16 @@ def _fmt(mean, std):
     return table1._fmt(mean, std)
 
 
+def _rows(out):
+    """The Markdown table's rows in table1's output, as lists of stripped cells (header first)."""
+    return [[c.strip() for c in line.strip("|").split("|")] for line in out.splitlines() if line.startswith("| ")]
+
+
+def _vtjax_row(rows, evaluation):
+    """The vtjax row of an evaluation ("Training", "Same", "DR Visual", ...)."""
+    return next(r for r in rows if r[1].startswith(evaluation) and r[2] == "vtjax")
+
+
 def test_paper_numbers_are_the_papers_table():
     p = table1.PAPER
     assert p["tactile_reach", "training", "vtp_mp"] == (160, 79) and p["tactile_reach", "training", "vtp_tac_gate"] == (236, 126)
@@ -50,7 +60,7 @@ def test_table_from_an_evaluated_run(evaluated_run, tmp_path):
     t = record["training"]
     assert training[vtp] == _fmt(t["return_mean"], t["return_std"])
     assert rows[rows.index(training) + 1][vtp] == "160 ± 79"  # the paper's line right below
-    same = next(r for r in rows if r[1] == "Same" and r[2] == "vtjax")
+    same = _vtjax_row(rows, "Same")
     assert same[vtp] == _fmt(record["protocols"]["same"]["return_mean"], record["protocols"]["same"]["return_std"])
     assert training[cols.index("VTP Tac Gate")] == "—"
     assert "Missing cells" in md and "VTP Tac Gate: no run" in md and "Door / VTP MP: no run" in md
@@ -94,10 +104,10 @@ def test_results_layout_with_protocol_json_fills_the_protocol_rows(tmp_path):
         "step": 100000, "seed": 0, "wall_s": 1.0}))
     rc, out, err = call(table1.main, [tmp_path / "results", "--tasks", "tactile_reach", "--out", tmp_path / "t"])
     assert rc == 0, err
-    rows = [[c.strip() for c in line.strip("|").split("|")] for line in out.splitlines() if line.startswith("| ")]
+    rows = _rows(out)
     vtp = rows[0].index("VTP MP")
-    same = next(r for r in rows if r[1] == "Same" and r[2] == "vtjax")
-    vis = next(r for r in rows if r[1] == "DR Visual" and r[2] == "vtjax")
+    same = _vtjax_row(rows, "Same")
+    vis = _vtjax_row(rows, "DR Visual")
     assert same[vtp] == "110 ± 10" and vis[vtp] == "40 ± 2"
     assert "Same/DR rows from protocol.json" in out
     assert not any(r[1] == "DR Dynamics" for r in rows)  # neither we nor the paper have it for TactileReach
@@ -125,10 +135,10 @@ def test_results_folders_of_several_seeds_form_one_run(tmp_path):
     _seed_folder(src, root / "mp_drqv2_seed1", 1, [50.0, 70.0], 222.0)  # the better seed
     rc, out, err = call(table1.main, [root, "--tasks", "tactile_reach", "--columns", "vtp_mp", "--out", tmp_path / "t"])
     assert rc == 0, err
-    rows = [[c.strip() for c in line.strip("|").split("|")] for line in out.splitlines() if line.startswith("| ")]
+    rows = _rows(out)
     col = rows[0].index("VTP MP")
-    training = next(r for r in rows if r[1].startswith("Training") and r[2] == "vtjax")
-    same = next(r for r in rows if r[1] == "Same" and r[2] == "vtjax")
+    training = _vtjax_row(rows, "Training")
+    same = _vtjax_row(rows, "Same")
     assert training[col] == _fmt(40.0, 22.360679774997898)  # all 4 episodes of both seeds
     assert same[col] == "222 ± 0"  # the best seed's protocol
     assert "2 seeds" in out and "best seed (1" in out
@@ -148,9 +158,9 @@ def test_results_folders_of_several_seeds_form_one_run(tmp_path):
         {**json.loads((root / "mp_drqv2" / "config.json").read_text()), "protocol_episodes": 10}))
     rc, out, err = call(table1.main, [root, "--tasks", "tactile_reach", "--columns", "vtp_mp", "--out", tmp_path / "v"])
     assert rc == 0, err
-    rows = [[c.strip() for c in line.strip("|").split("|")] for line in out.splitlines() if line.startswith("| ")]
-    training = next(r for r in rows if r[1].startswith("Training") and r[2] == "vtjax")
-    same = next(r for r in rows if r[1] == "Same" and r[2] == "vtjax")
+    rows = _rows(out)
+    training = _vtjax_row(rows, "Training")
+    same = _vtjax_row(rows, "Same")
     every = [10.0, 30.0, 50.0, 70.0, 90.0, 90.0]
     assert training[col] == _fmt(float(np.mean(every)), float(np.std(every)))
     assert same[col] == "222 ± 0"
@@ -160,8 +170,7 @@ def test_results_folders_of_several_seeds_form_one_run(tmp_path):
     (root / "mp_drqv2" / "protocol.json").unlink()
     rc, out, err = call(table1.main, [root, "--tasks", "tactile_reach", "--columns", "vtp_mp", "--out", tmp_path / "w"])
     assert rc == 0, err
-    same = next(r for r in ([c.strip() for c in line.strip("|").split("|")] for line in out.splitlines()
-                            if line.startswith("| ")) if r[1] == "Same" and r[2] == "vtjax")
+    same = _vtjax_row(_rows(out), "Same")
     assert same[col] == "222 ± 0"
     assert "protocol.json of seed 1, the only seed with one (0, 2 without one, so no best-seed choice)" in out
     shutil.rmtree(old)
