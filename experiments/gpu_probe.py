@@ -1,20 +1,29 @@
-"""Accelerator throughput probe: large-batch rendering and env steps, and seed layouts of the update.
+"""Accelerator throughput probe: rendering, env steps, the DrQ-v2 update and the training loop.
 
-    python experiments/gpu_probe.py --out results.jsonl [--batch 1024,4096]
+    python experiments/gpu_probe.py --out results.jsonl [--batch 1024,4096] [--profile DIR]
 
 Rows (one JSON object per line, written as they come, so a run cut short keeps its rows):
-physics-only, camera, tactile and full env (camera + tactile + proprio) control steps/s of
-TactileReach at the given batch sizes, and DrQ-v2 updates/s (batch 256, 84 x 84, frame
-stack 3, multipath camera + tactile) for one seed, for 2 seeds under `vmap`, for 2 seeds
-under `lax.map` (one after another in one program) and for 2 seeds under
-`vtjax.train.seed_map` (one after another, in place: the layout `make_multi_seed` trains with). A measurement that runs out of
-memory is recorded as such. `experiments/benchmark.py` is the full (CPU-first) benchmark;
-this is the short list that is worth device time.
+
+* ``update``: DrQ-v2 updates/s (batch 256, 84 x 84, frame stack 3, multipath camera + tactile)
+  for each ``--dtypes`` compute dtype, for one seed and for 2 seeds under `vmap`, `lax.map`
+  and `vtjax.train.seed_map` (one after another, in place: the layout `make_multi_seed`
+  trains with);
+* ``train``: the compiled training chunk (TactileReach, camera + tactile + proprio, VTP MP,
+  ``--train-envs`` envs, DrQ-v2's update ratio) in env steps/s and updates/s per dtype, and
+  the env step alone at that batch, the part of an iteration that is not updates;
+* ``env``: physics-only, camera, tactile and full env control steps/s at the ``--batch`` sizes.
+
+With ``--profile DIR`` each update and chunk row is also traced (`jax.profiler`) and DIR gets
+a per-kernel table (``kernels_<row>.md``: device time by kernel, share, count). A measurement
+that runs out of memory is recorded as such. `experiments/benchmark.py` is the full
+(CPU-first) benchmark; this is the short list that is worth device time.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import gzip
 import json
 import pathlib
 import sys
@@ -27,9 +36,12 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from vtjax.agents import drqv2, frame_stack, make_config  # noqa: E402
-from vtjax.train import seed_map  # noqa: E402
+from vtjax.agents.config import COMPUTE_DTYPES  # noqa: E402
+from vtjax.train import TrainConfig, make_env, make_train, seed_map  # noqa: E402
 
 STEPS_PER_CALL = 10
+PROFILE_CALLS = 3  # traced calls per profiled row
+TOP_KERNELS = 30
 
 
 def timed(fn, *args, seconds=2.0):
@@ -42,6 +54,62 @@ def timed(fn, *args, seconds=2.0):
         jax.block_until_ready(fn(*args))
         n += 1
     return compile_s, (time.perf_counter() - t0) / n
+
+
+def kernel_table(trace_dir: pathlib.Path, calls: int) -> tuple[list[dict], dict]:
+    """Device kernels of the newest `jax.profiler` trace in `trace_dir`, by total time.
+
+    Reads the trace viewer's JSON (``*.trace.json.gz``): complete events on the threads of the
+    device processes (``/device:...``) are kernels, memcpys and memsets. Returns rows
+    {name, total_us, per_call_us, count, share} and totals {device_us, window_us} per call.
+    """
+    traces = sorted(trace_dir.glob("plugins/profile/*/*.trace.json.gz"))
+    events = json.load(gzip.open(traces[-1]))["traceEvents"]
+    device_pids = {e["pid"] for e in events if e.get("ph") == "M" and e.get("name") == "process_name"
+                   and str(e.get("args", {}).get("name", "")).startswith("/device:")}
+    thread_names = {(e["pid"], e["tid"]): str(e.get("args", {}).get("name", "")) for e in events
+                    if e.get("ph") == "M" and e.get("name") == "thread_name"}
+    total, count = collections.Counter(), collections.Counter()
+    first, last = float("inf"), 0.0
+    # Derived rows ("XLA Ops", "XLA Modules", steps) would count each kernel twice: only streams.
+    streams = {k for k, v in thread_names.items() if k[0] in device_pids and "stream" in v.lower()}
+    for e in events:
+        if e.get("ph") != "X" or e.get("pid") not in device_pids:
+            continue
+        if streams and (e["pid"], e.get("tid")) not in streams:
+            continue
+        name = str(e.get("name", "?"))[:90]
+        total[name] += float(e.get("dur", 0.0))
+        count[name] += 1
+        first, last = min(first, float(e["ts"])), max(last, float(e["ts"]) + float(e.get("dur", 0.0)))
+    device_us = sum(total.values())
+    rows = [{"name": n, "total_us": t, "per_call_us": t / calls, "count": count[n] / calls,
+             "share": t / device_us if device_us else 0.0} for n, t in total.most_common()]
+    return rows, {"device_us_per_call": device_us / calls, "window_us_per_call": (last - first) / calls
+                  if last > first else 0.0, "kernels_per_call": sum(count.values()) / calls,
+                  "threads": sorted({thread_names.get(k, "?") for k in streams})}
+
+
+def profiled(profile_dir: pathlib.Path | None, label: str, fn, args_fn, calls: int = PROFILE_CALLS):
+    """Traces `calls` calls of fn(*args_fn()) and writes kernels_<label>.md; returns totals."""
+    if profile_dir is None:
+        return {}
+    trace_dir = profile_dir / f"trace_{label}"
+    try:
+        with jax.profiler.trace(str(trace_dir)):
+            for _ in range(calls):
+                jax.block_until_ready(fn(*args_fn()))
+        rows, totals = kernel_table(trace_dir, calls)
+    except Exception as e:  # noqa: BLE001  (a profiler failure must not cost the row's timing)
+        return {"profile_error": f"{type(e).__name__}: {str(e)[:200]}"}
+    lines = [f"# {label}", "", f"device busy {totals['device_us_per_call']:.0f} us per call over a "
+             f"{totals['window_us_per_call']:.0f} us window, {totals['kernels_per_call']:.0f} kernels per call "
+             f"(threads: {', '.join(totals.pop('threads')) or 'all of the device'})", "",
+             "| kernel | us per call | share | count per call |", "|---|---:|---:|---:|"]
+    lines += [f"| `{r['name']}` | {r['per_call_us']:.1f} | {100 * r['share']:.1f}% | {r['count']:.1f} |"
+              for r in rows[:TOP_KERNELS]]
+    (profile_dir / f"kernels_{label}.md").write_text("\n".join(lines) + "\n")
+    return {"profile": totals, "top": [(r["name"], round(100 * r["share"], 1)) for r in rows[:8]]}
 
 
 def env_rows(batch: int):
@@ -71,10 +139,10 @@ def env_rows(batch: int):
 
 
 LAYOUTS = ("one", "vmap", "lax.map", "seed_map")
+UPDATES_PER_CALL = 10  # updates in one compiled scan, so launch gaps between calls stay out
 
 
-def update_rows(seeds: int = 2, batch: int = 256, layouts=LAYOUTS):
-    cfg = make_config("mp_drqv2")
+def update_rows(seeds: int = 2, batch: int = 256, layouts=LAYOUTS, dtypes=("float32",), profile_dir=None):
     env = vtjax.make("tactile_reach", sensors=("camera", "tactile", "proprio"))
     spec = {**env.observation_spec, "contact": jax.ShapeDtypeStruct((), bool)}
     k = jax.random.key(0)
@@ -86,43 +154,98 @@ def update_rows(seeds: int = 2, batch: int = 256, layouts=LAYOUTS):
             return jnp.ones(s.shape, bool)
         return jax.random.normal(key, s.shape, s.dtype)
 
+    base = make_config("mp_drqv2")
     stacked = jax.eval_shape(lambda: frame_stack.stack_frames(
-        {n: jnp.zeros((batch, cfg.frame_stack) + v.shape, v.dtype) for n, v in spec.items()}))
+        {n: jnp.zeros((batch, base.frame_stack) + v.shape, v.dtype) for n, v in spec.items()}))
     obs = {n: rand(jax.random.fold_in(k, i), v) for i, (n, v) in enumerate(stacked.items())}
+    next_obs = {n: rand(jax.random.fold_in(k, 100 + i), v) for i, (n, v) in enumerate(stacked.items())}
     a = env.action_size
-    b = {"obs": obs, "next_obs": obs, "action": jax.random.uniform(k, (batch, a), minval=-1, maxval=1),
+    b = {"obs": obs, "next_obs": next_obs, "action": jax.random.uniform(k, (batch, a), minval=-1, maxval=1),
          "reward": jnp.ones((batch,)), "discount": jnp.full((batch,), 0.99**3)}
-    one = drqv2.init(k, cfg, spec, a)
 
-    def upd(agent, key):
-        return drqv2.update(agent, b, key, 100_000)[0]
+    for dtype in dtypes:
+        cfg = make_config("mp_drqv2", compute_dtype=dtype)
+        one = drqv2.init(k, cfg, spec, a)
 
-    agents = jax.vmap(lambda kk: drqv2.init(kk, cfg, spec, a))(jax.random.split(k, seeds))
-    keys = jax.random.split(jax.random.key(1), seeds)
-    cases = {
-        "update 1 seed": (jax.jit(upd), lambda: (one, jax.random.key(1)), 1),
-        f"update {seeds} seeds vmap": (jax.jit(jax.vmap(upd)), lambda: (agents, keys), seeds),
-        f"update {seeds} seeds lax.map": (jax.jit(lambda a, kk: jax.lax.map(lambda x: upd(*x), (a, kk))),
-                                          lambda: (agents, keys), seeds),
-        # The layout make_multi_seed trains with: a fori_loop over seeds, each slice updated in place.
-        f"update {seeds} seeds seed_map": (jax.jit(lambda a, kk: _seed_map_update(upd, a, kk)),
-                                           lambda: (agents, keys), seeds),
-    }
-    for layout in layouts:  # in the order asked for: a run cut short keeps the first rows
-        name = "update 1 seed" if layout == "one" else f"update {seeds} seeds {layout}"
-        fn, args, n = cases[name]
-        state = args()
+        def upd(agent, key):
+            def body(agent, kk):
+                return drqv2.update(agent, b, kk, 100_000)[0], None
+            return jax.lax.scan(body, agent, jax.random.split(key, UPDATES_PER_CALL))[0]
+
+        agents = jax.vmap(lambda kk: drqv2.init(kk, cfg, spec, a))(jax.random.split(k, seeds))
+        keys = jax.random.split(jax.random.key(1), seeds)
+        cases = {
+            "one": (jax.jit(upd, donate_argnums=0), lambda: (one, jax.random.key(1)), 1),
+            "vmap": (jax.jit(jax.vmap(upd), donate_argnums=0), lambda: (agents, keys), seeds),
+            "lax.map": (jax.jit(lambda a, kk: jax.lax.map(lambda x: upd(*x), (a, kk)), donate_argnums=0),
+                        lambda: (agents, keys), seeds),
+            # The layout make_multi_seed trains with: a fori_loop over seeds, each slice updated in place.
+            "seed_map": (jax.jit(lambda a, kk: _seed_map_update(upd, a, kk), donate_argnums=0),
+                         lambda: (agents, keys), seeds),
+        }
+        for layout in layouts:  # in the order asked for: a run cut short keeps the first rows
+            name = "update 1 seed" if layout == "one" else f"update {seeds} seeds {layout}"
+            fn, args, n = cases[layout]
+            state, key = args()
+            state = jax.tree.map(jnp.copy, state)
+            t0 = time.perf_counter()
+            state = jax.block_until_ready(fn(state, key))
+            compile_s = time.perf_counter() - t0
+            calls, t0 = 0, time.perf_counter()
+            while time.perf_counter() - t0 < 3.0 or calls < 5:
+                state = fn(state, key)
+                calls += 1
+            jax.block_until_ready(state)
+            dt = (time.perf_counter() - t0) / calls
+            row = {"what": name, "dtype": dtype, "batch": batch, "per_s": n * UPDATES_PER_CALL / dt,
+                   "compile_s": compile_s, "note": "updates/s summed over seeds"}
+            holder = [state]
+
+            def again():
+                holder[0] = fn(holder[0], key)
+                return holder[0]
+            row.update(profiled(profile_dir, f"update_{layout}_{dtype}", again, lambda: ()))
+            yield row
+
+
+def train_rows(num_envs: int = 16, dtypes=("float32",), chunk_steps: int = 50, capacity: int = 50_000,
+               profile_dir=None):
+    """The training chunk's env steps/s per dtype, and the env step alone at `num_envs`."""
+    env = make_env(TrainConfig(num_envs=num_envs, chunk_steps=chunk_steps))
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), num_envs))
+    actions = jax.random.uniform(jax.random.key(1), (chunk_steps, num_envs, env.action_size), minval=-1, maxval=1)
+    steps = jax.jit(lambda s, a: jax.lax.scan(lambda s, a_t: (env.batch_step(s, a_t), None), s, a)[0])
+    compile_s, dt = timed(steps, states, actions)
+    row = {"what": "env step alone (camera+tactile+proprio)", "batch": num_envs,
+           "per_s": num_envs * chunk_steps / dt, "ms_per_iteration": 1e3 * dt / chunk_steps, "compile_s": compile_s}
+    row.update(profiled(profile_dir, f"env_step_{num_envs}", steps, lambda: (states, actions)))
+    yield row
+    for dtype in dtypes:
+        agent = make_config("mp_drqv2", compute_dtype=dtype, replay_capacity=capacity,
+                            num_seed_frames=num_envs * 10)
+        trainer = make_train(TrainConfig(num_envs=num_envs, chunk_steps=chunk_steps, agent=agent))
         t0 = time.perf_counter()
-        state = jax.block_until_ready(fn(*state))
+        ts = trainer.init(jax.random.key(0))
+        ts, summary = trainer.train_chunk(ts)
+        jax.block_until_ready(summary)
         compile_s = time.perf_counter() - t0
-        calls, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < 3.0 or calls < 5:
-            state = fn(state, args()[1])
-            calls += 1
-        jax.block_until_ready(state)
-        dt = (time.perf_counter() - t0) / calls
-        yield {"what": name, "batch": batch, "per_s": n / dt, "compile_s": compile_s,
-               "note": "updates/s summed over seeds"}
+        times, updates = [], 0.0
+        for _ in range(4):
+            t0 = time.perf_counter()
+            ts, summary = trainer.train_chunk(ts)
+            updates = float(summary["updates"])  # blocks
+            times.append(time.perf_counter() - t0)
+        dt = sorted(times)[len(times) // 2]
+        row = {"what": "train chunk TactileReach VTP MP", "dtype": dtype, "num_envs": num_envs,
+               "env_steps_per_s": num_envs * chunk_steps / dt, "updates_per_s": updates / dt,
+               "ms_per_iteration": 1e3 * dt / chunk_steps, "compile_s": compile_s}
+        holder = [ts]
+
+        def again():
+            holder[0], out = trainer.train_chunk(holder[0])
+            return out
+        row.update(profiled(profile_dir, f"chunk_{num_envs}_{dtype}", again, lambda: (), calls=1))
+        yield row
 
 
 def _seed_map_update(upd, agents, keys):
@@ -134,6 +257,13 @@ def _seed_map_update(upd, agents, keys):
     return agents
 
 
+def _list(p, flag, text, valid):
+    items = tuple(x for x in text.split(",") if x)
+    if not items or not set(items) <= set(valid):
+        p.error(f"unknown {flag} {text!r}; valid: {', '.join(valid)}")
+    return items
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=pathlib.Path, required=True, help="JSON-lines file of results")
@@ -141,28 +271,41 @@ def main(argv=None) -> int:
     p.add_argument("--update-batch", type=int, default=256, help="DrQ-v2 update batch (default: 256)")
     p.add_argument("--layouts", default=",".join(LAYOUTS),
                    help=f"comma list of update seed layouts, measured in this order (default: {','.join(LAYOUTS)})")
-    p.add_argument("--skip", default="", help="comma list of parts to skip: env, update")
+    p.add_argument("--dtypes", default="float32",
+                   help=f"comma list of compute dtypes for the update and train rows (valid: {', '.join(COMPUTE_DTYPES)};"
+                        " default: float32)")
+    p.add_argument("--train-envs", type=int, default=16, help="envs of the train rows (default: 16)")
+    p.add_argument("--profile", type=pathlib.Path, default=None,
+                   help="folder for per-kernel tables of the update and train rows (default: no profile)")
+    p.add_argument("--skip", default="", help="comma list of parts to skip: update, train, env")
     args = p.parse_args(argv)
     skip = set(args.skip.split(","))
-    layouts = tuple(args.layouts.split(","))
-    if not set(layouts) <= set(LAYOUTS):
-        p.error(f"unknown --layouts {args.layouts!r}; valid: {', '.join(LAYOUTS)}")
+    layouts = _list(p, "--layouts", args.layouts, LAYOUTS)
+    dtypes = _list(p, "--dtypes", args.dtypes, COMPUTE_DTYPES)
+    if args.profile is not None:
+        args.profile.mkdir(parents=True, exist_ok=True)
     header = {"what": "machine", "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
               "backend": jax.default_backend()}
-    rows = [header]
     parts = []
     if "update" not in skip:
-        parts.append(update_rows(batch=args.update_batch, layouts=layouts))
+        parts.append(update_rows(batch=args.update_batch, layouts=layouts, dtypes=dtypes, profile_dir=args.profile))
+    if "train" not in skip:
+        parts.append(train_rows(num_envs=args.train_envs, dtypes=dtypes, profile_dir=args.profile))
     if "env" not in skip:
         parts.extend(env_rows(int(b)) for b in args.batch.split(","))
     with open(args.out, "a") as f:
         f.write(json.dumps(header) + "\n")
+        print(header, flush=True)
         for part in parts:
-            for row in part:
+            try:
+                for row in part:
+                    print(row, flush=True)
+                    f.write(json.dumps(row) + "\n")
+                    f.flush()
+            except Exception as e:  # noqa: BLE001  (the next part still runs)
+                row = {"what": "part failed", "error": f"{type(e).__name__}: {str(e)[:300]}"}
                 print(row, flush=True)
                 f.write(json.dumps(row) + "\n")
-                f.flush()
-                rows.append(row)
     return 0
 
 

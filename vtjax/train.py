@@ -136,10 +136,12 @@ def make_train(cfg: TrainConfig) -> Trainer:
                           step=jnp.zeros((), jnp.int32), iteration=jnp.zeros((), jnp.int32))
 
     def update_round(agent, buffer, key, step):
+        counts = replay.start_counts(buffer)  # the buffer is fixed during the round
+
         def one(carry, k):
             agent = carry
             k_sample, k_update = jax.random.split(k)
-            batch = replay.sample(buffer, k_sample, agent_cfg.batch_size)
+            batch = replay.sample(buffer, k_sample, agent_cfg.batch_size, counts)
             agent, metrics = drqv2.update(agent, batch, k_update, step)
             return agent, metrics
         return jax.lax.scan(one, agent, jax.random.split(key, updates_per_iter))

@@ -16,6 +16,7 @@ FUSIONS = ("multipath", "singlepath")
 TRAIN_DR = (None, "dynamics", "visual")  # the `dr` names of vtjax.make
 IMAGE_SENSORS = ("camera", "tactile")
 SENSORS = ("camera", "tactile", "proprio")
+COMPUTE_DTYPES = ("float32", "bfloat16")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,6 +33,9 @@ class AgentConfig:
     # Networks (DrQ-v2).
     feature_dim: int = 50
     hidden_dim: int = 1024
+    # Arithmetic of the convolutions and matrix products; parameters, Adam state, LayerNorm
+    # and the losses stay float32 either way ("bfloat16" halves the encoder's memory traffic).
+    compute_dtype: str = "float32"
     # Optimisation (DrQ-v2): Adam for encoder, actor and critic alike.
     lr: float = 1e-4
     batch_size: int = 256
@@ -96,6 +100,8 @@ def validate(config: AgentConfig, sensors) -> None:
     check(not unknown, f"unknown sensors {unknown}; valid sensors: {', '.join(SENSORS)}")
     check(any(s in sensors for s in IMAGE_SENSORS), f"needs an image sensor ({' or '.join(IMAGE_SENSORS)}), got {sensors}")
     check(config.fusion in FUSIONS, f"unknown fusion {config.fusion!r}; valid: {', '.join(FUSIONS)}")
+    check(config.compute_dtype in COMPUTE_DTYPES,
+          f"unknown compute_dtype {config.compute_dtype!r}; valid: {', '.join(COMPUTE_DTYPES)}")
     check(config.train_dr in TRAIN_DR, f"unknown train_dr {config.train_dr!r}; valid: {TRAIN_DR}")
     if config.fusion == "singlepath":
         check(

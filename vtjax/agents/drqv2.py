@@ -40,10 +40,11 @@ class AgentState:
 
 
 def _networks(config: AgentConfig, action_size: int):
+    dtype = jnp.dtype(config.compute_dtype)
     return (
-        MultimodalEncoder(config.fusion, config.tactile_gate),
-        Actor(action_size, config.feature_dim, config.hidden_dim),
-        Critic(config.feature_dim, config.hidden_dim),
+        MultimodalEncoder(config.fusion, config.tactile_gate, dtype),
+        Actor(action_size, config.feature_dim, config.hidden_dim, dtype),
+        Critic(config.feature_dim, config.hidden_dim, dtype),
     )
 
 

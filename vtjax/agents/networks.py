@@ -15,6 +15,10 @@ Proprio (choice): the raw stacked proprio vector is concatenated to the image fe
 enters the actor's and the critic's own trunks (Linear -> LayerNorm -> tanh) like every other
 feature. This adds no layer the paper does not show, and the trunk's LayerNorm bounds the
 scale the proprio values bring in; a separate proprio MLP would be a new architecture choice.
+
+Precision: `dtype` is the arithmetic of every convolution and linear layer (flax casts the
+float32 parameters and inputs to it); features leave the encoder, and LayerNorm, tanh and
+the Q values and actions leave every network, in float32, so losses and optimiser stay fp32.
 """
 
 from __future__ import annotations
@@ -33,8 +37,8 @@ LINEAR_INIT = nn.initializers.orthogonal(1.0)
 LAYER_NORM_EPS = 1e-5  # torch.nn.LayerNorm default
 
 
-def _dense(features: int, name: str | None = None) -> nn.Dense:
-    return nn.Dense(features, kernel_init=LINEAR_INIT, bias_init=nn.initializers.zeros, name=name)
+def _dense(features: int, dtype, name: str | None = None) -> nn.Dense:
+    return nn.Dense(features, dtype=dtype, kernel_init=LINEAR_INIT, bias_init=nn.initializers.zeros, name=name)
 
 
 def encoder_output_size(height: int, width: int) -> int:
@@ -44,7 +48,9 @@ def encoder_output_size(height: int, width: int) -> int:
 
 
 class Encoder(nn.Module):
-    """DrQ-v2 conv encoder: images[..., H, W, C] (0..255) -> features[..., 32*h*w]."""
+    """DrQ-v2 conv encoder: images[..., H, W, C] (0..255) -> features[..., 32*h*w] (float32)."""
+
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, images: jax.Array) -> jax.Array:
@@ -55,13 +61,14 @@ class Encoder(nn.Module):
                 (3, 3),
                 strides=stride,
                 padding="VALID",
+                dtype=self.dtype,
                 kernel_init=CONV_INIT,
                 bias_init=nn.initializers.zeros,
                 conv_general_dilated=conv2d,  # gradient stays fast inside scans on CPU (conv.py)
                 name=f"conv{i}",
             )(x)
             x = nn.relu(x)
-        return x.reshape(x.shape[:-3] + (-1,))
+        return x.reshape(x.shape[:-3] + (-1,)).astype(jnp.float32)
 
 
 class MultimodalEncoder(nn.Module):
@@ -69,17 +76,18 @@ class MultimodalEncoder(nn.Module):
 
     fusion: str = "multipath"
     tactile_gate: bool = False
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, obs: dict) -> jax.Array:
         parts = []
         if self.fusion == "singlepath":
-            parts.append(Encoder(name="singlepath")(jnp.concatenate([obs["camera"], obs["tactile"]], axis=-1)))
+            parts.append(Encoder(self.dtype, name="singlepath")(jnp.concatenate([obs["camera"], obs["tactile"]], axis=-1)))
         else:
             if "camera" in obs:
-                parts.append(Encoder(name="camera")(obs["camera"]))
+                parts.append(Encoder(self.dtype, name="camera")(obs["camera"]))
             if "tactile" in obs:
-                features = Encoder(name="tactile")(obs["tactile"])
+                features = Encoder(self.dtype, name="tactile")(obs["tactile"])
                 if self.tactile_gate:
                     features = tactile_gate(features, obs["contact"])
                 parts.append(features)
@@ -92,11 +100,12 @@ class Trunk(nn.Module):
     """DrQ-v2 trunk: Linear(feature_dim) -> LayerNorm -> tanh."""
 
     feature_dim: int = 50
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, features: jax.Array) -> jax.Array:
-        h = _dense(self.feature_dim, name="linear")(features)
-        return jnp.tanh(nn.LayerNorm(epsilon=LAYER_NORM_EPS, name="norm")(h))
+        h = _dense(self.feature_dim, self.dtype, name="linear")(features)
+        return jnp.tanh(nn.LayerNorm(epsilon=LAYER_NORM_EPS, dtype=jnp.float32, name="norm")(h))
 
 
 class Actor(nn.Module):
@@ -105,13 +114,14 @@ class Actor(nn.Module):
     action_size: int
     feature_dim: int = 50
     hidden_dim: int = 1024
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, features: jax.Array) -> jax.Array:
-        h = Trunk(self.feature_dim, name="trunk")(features)
-        h = nn.relu(_dense(self.hidden_dim, name="policy0")(h))
-        h = nn.relu(_dense(self.hidden_dim, name="policy1")(h))
-        return jnp.tanh(_dense(self.action_size, name="policy2")(h))
+        h = Trunk(self.feature_dim, self.dtype, name="trunk")(features)
+        h = nn.relu(_dense(self.hidden_dim, self.dtype, name="policy0")(h))
+        h = nn.relu(_dense(self.hidden_dim, self.dtype, name="policy1")(h))
+        return jnp.tanh(_dense(self.action_size, self.dtype, name="policy2")(h).astype(jnp.float32))
 
 
 class Critic(nn.Module):
@@ -119,13 +129,14 @@ class Critic(nn.Module):
 
     feature_dim: int = 50
     hidden_dim: int = 1024
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, features: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
-        h = jnp.concatenate([Trunk(self.feature_dim, name="trunk")(features), action], axis=-1)
+        h = jnp.concatenate([Trunk(self.feature_dim, self.dtype, name="trunk")(features), action], axis=-1)
         qs = []
         for head in ("q1", "q2"):
-            q = nn.relu(_dense(self.hidden_dim, name=f"{head}_0")(h))
-            q = nn.relu(_dense(self.hidden_dim, name=f"{head}_1")(q))
-            qs.append(_dense(1, name=f"{head}_2")(q)[..., 0])
+            q = nn.relu(_dense(self.hidden_dim, self.dtype, name=f"{head}_0")(h))
+            q = nn.relu(_dense(self.hidden_dim, self.dtype, name=f"{head}_1")(q))
+            qs.append(_dense(1, self.dtype, name=f"{head}_2")(q)[..., 0].astype(jnp.float32))
         return qs[0], qs[1]

@@ -187,13 +187,21 @@ def gather(buffer: ReplayBuffer, env: jax.Array, slot: jax.Array) -> dict:
     }
 
 
-def sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int) -> dict:
+def start_counts(buffer: ReplayBuffer) -> jax.Array:
+    """int32[N * C]: running count of valid starts over the flattened ring (`sample`'s index)."""
+    return jnp.cumsum(valid_starts(buffer).reshape(-1).astype(jnp.int32))
+
+
+def sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int, counts: jax.Array | None = None) -> dict:
     """`batch_size` transitions drawn uniformly, with replacement, from the valid starts.
 
     The buffer must hold at least one valid transition (the training loop samples only after
     its seed frames). `batch_size` is static: jit with ``static_argnames="batch_size"``.
+    `counts` is `start_counts(buffer)`, passed by callers that sample one buffer many times
+    (it scans the whole ring, so the training loop computes it once per update round).
     """
-    counts = jnp.cumsum(valid_starts(buffer).reshape(-1).astype(jnp.int32))
+    if counts is None:
+        counts = start_counts(buffer)
     draws = jax.random.randint(key, (batch_size,), 0, counts[-1])
     flat = jnp.searchsorted(counts, draws, side="right")
     return gather(buffer, flat // buffer.capacity_per_env, flat % buffer.capacity_per_env)
