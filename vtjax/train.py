@@ -81,6 +81,15 @@ class TrainState:
     iteration: jax.Array  # int32: collection iterations so far
 
 
+class LoopParts(NamedTuple):
+    """The pure pieces of one training iteration, for layouts that arrange them differently."""
+
+    collect: Callable  # TrainState -> (TrainState, round key, due, metrics): env step + replay insert
+    update_round: Callable  # (agent, buffer, key, step) -> (agent, metrics[U]): the iteration's updates
+    skipped_round: Callable  # () -> zero metrics[U] of a round that did not run
+    summarize: Callable  # records[iterations] -> the chunk's summary
+
+
 class Trainer(NamedTuple):
     config: TrainConfig
     env: Any
@@ -89,6 +98,7 @@ class Trainer(NamedTuple):
     evaluate: Callable[[drqv2.AgentState, jax.Array], dict]
     iterations_per_chunk: int
     eval_env: Any  # the env `evaluate` runs (no training randomisation)
+    parts: LoopParts | None = None  # the iteration's pieces (multi-seed layouts)
 
 
 def env_frame(obs: dict, contact: jax.Array) -> dict:
@@ -146,7 +156,9 @@ def make_train(cfg: TrainConfig) -> Trainer:
             return agent, metrics
         return jax.lax.scan(one, agent, jax.random.split(key, updates_per_iter))
 
-    def iteration(ts: TrainState, _):
+    def collect(ts: TrainState) -> tuple[TrainState, jax.Array, jax.Array, dict]:
+        """One step of every env, into the replay; returns the state, the update round's key,
+        whether the round is due and the step's metrics. The agent is left as it was."""
         key, k_act, k_rand, k_drop, k_upd = jax.random.split(ts.key, 5)
         obs = frame_stack.stack_frames(ts.frames)
         policy = drqv2.act(ts.agent, obs, ts.step, k_act)
@@ -162,17 +174,8 @@ def make_train(cfg: TrainConfig) -> Trainer:
         frames = frame_stack.push(ts.frames, frame, env_state.done)
         step = ts.step + n
         due = (step >= agent_cfg.num_seed_frames) & ((ts.iteration + 1) % update_period == 0)
-        # A scalar predicate: the update round really is skipped during the seed frames.
-        agent, upd = jax.lax.cond(
-            due,
-            lambda: update_round(ts.agent, buffer, k_upd, step),
-            lambda: (ts.agent, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)),
-        )
-        upd = jax.tree.map(lambda x: jnp.mean(x, axis=0), upd)
         m = env_state.metrics
         out = {
-            "updated": due.astype(jnp.float32),
-            **{f"update/{k}": v for k, v in upd.items()},
             "episodes_done": jnp.sum(env_state.done.astype(jnp.float32)),
             "episode_return_sum": jnp.sum(jnp.where(env_state.done, m["episode_return"], 0.0)),
             "episode_success_sum": jnp.sum(jnp.where(env_state.done, m["episode_success"], 0.0)),
@@ -183,9 +186,19 @@ def make_train(cfg: TrainConfig) -> Trainer:
             "nonfinite_obs": sum(jnp.sum(~jnp.isfinite(v)) for v in jax.tree.leaves((frame, env_state.reward))
                                  if jnp.issubdtype(v.dtype, jnp.floating)).astype(jnp.float32),
         }
-        ts = ts.replace(agent=agent, buffer=buffer, env_state=env_state, frames=frames, key=key, step=step,
+        ts = ts.replace(buffer=buffer, env_state=env_state, frames=frames, key=key, step=step,
                         iteration=ts.iteration + 1)
-        return ts, out
+        return ts, k_upd, due, out
+
+    def skipped_round():
+        return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
+
+    def iteration(ts: TrainState, _):
+        ts, k_upd, due, out = collect(ts)
+        # A scalar predicate: the update round really is skipped during the seed frames.
+        agent, upd = jax.lax.cond(due, lambda: update_round(ts.agent, ts.buffer, k_upd, ts.step),
+                                  lambda: (ts.agent, skipped_round()))
+        return ts.replace(agent=agent), round_record(out, due, upd)
 
     # Shapes of one update round's metrics, for the branch of lax.cond that skips updates.
     def _round_shapes():
@@ -196,8 +209,8 @@ def make_train(cfg: TrainConfig) -> Trainer:
     metric_shapes = _round_shapes()
     iters = cfg.chunk_steps
 
-    def train_chunk(ts: TrainState) -> tuple[TrainState, dict]:
-        ts, out = jax.lax.scan(iteration, ts, None, length=iters)
+    def summarize(out: dict) -> dict:
+        """The chunk's summary from its iterations' records (leading axis: iterations)."""
         updated = jnp.sum(out["updated"])
         summary = {"updates": updated * updates_per_iter}
         for k, v in out.items():
@@ -210,11 +223,21 @@ def make_train(cfg: TrainConfig) -> Trainer:
         summary["train_reward_mean"] = jnp.mean(out["reward_mean"])
         summary["train_contact_rate"] = jnp.mean(out["contact_mean"])
         summary["nonfinite_obs"] = jnp.sum(out["nonfinite_obs"])
-        return ts, summary
+        return summary
 
+    def train_chunk(ts: TrainState) -> tuple[TrainState, dict]:
+        ts, out = jax.lax.scan(iteration, ts, None, length=iters)
+        return ts, summarize(out)
+
+    parts = LoopParts(collect=collect, update_round=update_round, skipped_round=skipped_round, summarize=summarize)
     return Trainer(config=cfg, env=env, init=jax.jit(init), train_chunk=jax.jit(train_chunk, donate_argnums=0),
                    evaluate=jax.jit(lambda agent, key: evaluate(agent, eval_env, key, cfg.eval_episodes)),
-                   iterations_per_chunk=iters, eval_env=eval_env)
+                   iterations_per_chunk=iters, eval_env=eval_env, parts=parts)
+
+
+def round_record(out: dict, due: jax.Array, upd: dict) -> dict:
+    """One iteration's record: the collection metrics, whether it updated and the round's mean metrics."""
+    return {"updated": due.astype(jnp.float32), **{f"update/{k}": jnp.mean(v, axis=0) for k, v in upd.items()}, **out}
 
 
 def episode_keys(key: jax.Array, episodes: int) -> jax.Array:
@@ -301,20 +324,32 @@ def seed_map(fn, stacked):
     return jax.lax.fori_loop(0, seeds, body, (stacked, outs))
 
 
-def make_multi_seed(trainer: Trainer, seeds: int) -> MultiSeedTrainer:
+# How `make_multi_seed` lays out S seeds in one program.
+MULTI_SEED_LAYOUTS = ("chunks", "interleaved", "vmap")
+
+
+def make_multi_seed(trainer: Trainer, seeds: int, layout: str = "chunks") -> MultiSeedTrainer:
     """Trains `seeds` seeds of `trainer.config` in one compiled program.
 
-    The chunk runs the seeds one after another inside one program (`seed_map`), so each seed
-    computes exactly what `trainer.train_chunk` computes alone (tests/test_train.py checks
-    it). Batching seeds with `vmap` instead is not offered: on a GPU its convolutions become
-    grouped convolutions (gpu_probe.py on an H100, 2 seeds: 62 updates/s in all under vmap,
-    against 171 for one seed alone and 163 under lax.map, i.e. 2.6-2.8x slower; the issue's
-    H200 figure: 2.3x), and on XLA CPU (jax 0.10.2) the vmapped network initialisation
-    deadlocked. `init` and `evaluate` call the single-seed functions per seed (already
-    compiled) and stack or split the results.
+    `layout` says how the seeds share the device:
+
+    * ``"chunks"``: each seed's whole chunk after the other's (`seed_map`): every seed computes
+      exactly what `trainer.train_chunk` computes alone.
+    * ``"interleaved"``: every iteration steps all seeds' envs as one batch (S x N envs, the
+      env step costs about what one seed's does where it is latency-bound), then runs each
+      seed's update round in turn on its own replay.
+    * ``"vmap"``: the same, with the seeds' update rounds batched by `vmap` (on a GPU the
+      convolutions become grouped convolutions).
+
+    The interleaved layouts equal training each seed alone up to float rounding (the env and
+    act programs are batched differently); tests/test_train.py checks each. `init` and
+    `evaluate` call the single-seed functions per seed (already compiled) and stack or split
+    the results.
     """
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds <= 0:
         raise ValueError(f"seeds must be a positive integer, got {seeds!r}")
+    if layout not in MULTI_SEED_LAYOUTS:
+        raise ValueError(f"unknown multi-seed layout {layout!r}; valid: {', '.join(MULTI_SEED_LAYOUTS)}")
 
     def init(keys: jax.Array) -> TrainState:
         if keys.shape != (seeds,):
@@ -324,8 +359,46 @@ def make_multi_seed(trainer: Trainer, seeds: int) -> MultiSeedTrainer:
     def evaluate(agents: drqv2.AgentState, keys: jax.Array) -> dict:
         return evaluate_seeds(trainer, agents, keys)
 
-    chunk = jax.jit(lambda stacked: seed_map(trainer.train_chunk, stacked), donate_argnums=0)
+    if layout == "chunks":
+        chunk = jax.jit(lambda stacked: seed_map(trainer.train_chunk, stacked), donate_argnums=0)
+    else:
+        chunk = jax.jit(_interleaved_chunk(trainer, seeds, batched_updates=layout == "vmap"), donate_argnums=0)
     return MultiSeedTrainer(trainer=trainer, seeds=seeds, init=init, train_chunk=chunk, evaluate=evaluate)
+
+
+def _interleaved_chunk(trainer: Trainer, seeds: int, batched_updates: bool):
+    """train_chunk(TrainState[S]) of the interleaved layouts (see `make_multi_seed`)."""
+    parts = trainer.parts
+
+    def learn(agents, buffers, keys, steps):
+        if batched_updates:
+            return jax.vmap(parts.update_round)(agents, buffers, keys, steps)
+        _, out_shape = jax.eval_shape(parts.update_round, _index(agents, 0), _index(buffers, 0), keys[0], steps[0])
+        outs = jax.tree.map(lambda a: jnp.zeros((seeds,) + a.shape, a.dtype), out_shape)
+
+        def body(i, carry):
+            agents, outs = carry
+            agent, out = parts.update_round(_index(agents, i), _index(buffers, i), keys[i], steps[i])
+            put = lambda xs, x: jax.lax.dynamic_update_index_in_dim(xs, x, i, 0)  # noqa: E731
+            return jax.tree.map(put, agents, agent), jax.tree.map(put, outs, out)
+
+        return jax.lax.fori_loop(0, seeds, body, (agents, outs))
+
+    def skipped():
+        return jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,) + x.shape), parts.skipped_round())
+
+    def iteration(ts: TrainState, _):
+        ts, k_upd, due, out = jax.vmap(parts.collect)(ts)
+        # The seeds advance in lockstep, so one scalar says whether this iteration's round is due.
+        agents, upd = jax.lax.cond(due[0], lambda: learn(ts.agent, ts.buffer, k_upd, ts.step),
+                                   lambda: (ts.agent, skipped()))
+        return ts.replace(agent=agents), jax.vmap(round_record)(out, due, upd)
+
+    def train_chunk(ts: TrainState) -> tuple[TrainState, dict]:
+        ts, out = jax.lax.scan(iteration, ts, None, length=trainer.iterations_per_chunk)
+        return ts, jax.vmap(parts.summarize, in_axes=1)(out)
+
+    return train_chunk
 
 
 def chunks_needed(cfg: TrainConfig) -> int:
