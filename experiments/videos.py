@@ -10,6 +10,11 @@ image (what the agent sees, or a render at `camera_size`) and one imprint per ta
 (inferno colour map: black = no contact, yellow = the full 4 mm membrane), every image
 scaled up with nearest-neighbour pixels, under a caption with the step, the return so far
 and the contact flag. Used by `experiments/evaluate.py --videos N` and `experiments/run.py --videos N`.
+
+`write_mp4` / `write_mp4s` write the same episodes as H.264 mp4 (imageio-ffmpeg, which ships
+its own ffmpeg), each frame `vtjax.render.notebook_frame`'s camera | imprint heat map(s) |
+contact flag under a caption with the step and the return so far; `write_video_records`
+writes both formats side by side.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vtjax import render  # noqa: E402
+from vtjax.render import layout  # noqa: E402
 from vtjax.agents import drqv2, frame_stack  # noqa: E402
 from vtjax.envs import panda  # noqa: E402
 from vtjax.train import env_frame  # noqa: E402
@@ -91,25 +97,13 @@ def rollout_frames(agent, env, reset_keys: jax.Array, camera_size: int | None = 
     return jax.device_get(fn(agent, reset_keys))
 
 
-_INFERNO: np.ndarray | None = None
-
-
 def _colour_map() -> np.ndarray:
     """uint8[256, 3]: matplotlib's inferno, or grey levels without matplotlib."""
-    global _INFERNO
-    if _INFERNO is None:
-        try:
-            from matplotlib import colormaps
-
-            _INFERNO = (colormaps["inferno"](np.arange(256))[:, :3] * 255).round().astype(np.uint8)
-        except ImportError:
-            _INFERNO = np.repeat(np.arange(256, dtype=np.uint8)[:, None], 3, axis=1)
-    return _INFERNO
+    return layout.heat_map_lut()
 
 
 def _upscale(img: np.ndarray, height: int) -> np.ndarray:
-    k = max(1, -(-height // img.shape[0]))  # ceil: at least `height` pixels
-    return np.repeat(np.repeat(img, k, axis=0), k, axis=1)
+    return layout.upscale(img, height)
 
 
 def compose_frame(camera: np.ndarray, tactile: np.ndarray, height: int = TARGET_HEIGHT) -> np.ndarray:
@@ -187,4 +181,65 @@ def write_gif_records(frames: dict, root: str | pathlib.Path, folder: str, prefi
             for i, p in enumerate(paths)]
 
 
-__all__ = ["compose_frame", "rollout_frames", "write_gif", "write_gif_records", "write_gifs"]
+def mp4_frames(camera: np.ndarray, tactile: np.ndarray, reward: np.ndarray | None = None,
+               contact: np.ndarray | None = None, height: int = TARGET_HEIGHT, title: str = "") -> np.ndarray:
+    """uint8[T, H, W, 3]: one `render.notebook_frame` per step (camera | heat maps | contact flag) with a
+    caption of `title`, the step and the return so far, padded to even sides for H.264's yuv420p."""
+    camera, tactile = np.asarray(camera), np.asarray(tactile)
+    if camera.shape[0] != tactile.shape[0] or camera.ndim != 4 or tactile.ndim != 4:
+        raise ValueError(f"expected camera [T, H, W, 3] and tactile [T, R, R, pads] of the same T, got "
+                         f"{camera.shape} and {tactile.shape}")
+    returns = np.cumsum(np.asarray(reward, np.float64)) if reward is not None else None
+    out = []
+    for t in range(camera.shape[0]):
+        text = f"{title}  t={t}" if title else f"t={t}"
+        if returns is not None:
+            text += f"  return {returns[t]:.2f}"
+        flag = bool(np.asarray(contact)[t]) if contact is not None else False
+        out.append(render.notebook_frame(camera[t], tactile[t], flag, height=height, text=text))
+    frames = np.stack(out)
+    pad_h, pad_w = frames.shape[1] % 2, frames.shape[2] % 2
+    return np.pad(frames, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), constant_values=layout.BACKGROUND)
+
+
+def write_mp4(path: str | pathlib.Path, camera: np.ndarray, tactile: np.ndarray, reward: np.ndarray | None = None,
+              contact: np.ndarray | None = None, fps: float = 20.0, height: int = TARGET_HEIGHT,
+              title: str = "") -> pathlib.Path:
+    """One episode as an H.264 mp4 (yuv420p, plays in browsers and slides), written atomically."""
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        raise RuntimeError("mp4 videos need imageio-ffmpeg: pip install imageio-ffmpeg (or vtjax[video])") from None
+    frames = mp4_frames(camera, tactile, reward, contact, height, title)
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.mp4")
+    writer = imageio_ffmpeg.write_frames(str(tmp), (frames.shape[2], frames.shape[1]), fps=fps, codec="libx264",
+                                         pix_fmt_out="yuv420p", macro_block_size=1, quality=None,
+                                         output_params=["-crf", "18"], ffmpeg_log_level="error")
+    writer.send(None)  # the generator's start
+    for frame in frames:
+        writer.send(np.ascontiguousarray(frame))
+    writer.close()
+    tmp.replace(path)
+    return path
+
+
+def write_mp4s(frames: dict, folder: str | pathlib.Path, prefix: str = "episode", **kwargs) -> list[pathlib.Path]:
+    """Every episode of `rollout_frames`' output as `folder/<prefix>_ep<i>.mp4`; the paths."""
+    return [write_mp4(pathlib.Path(folder) / f"{prefix}_ep{i}.mp4", frames["camera"][i], frames["tactile"][i],
+                      reward=frames["reward"][i], contact=frames["contact"][i], title=f"{prefix} ep{i}", **kwargs)
+            for i in range(np.asarray(frames["camera"]).shape[0])]
+
+
+def write_video_records(frames: dict, root: str | pathlib.Path, folder: str, prefix: str) -> list[dict]:
+    """`write_gif_records` plus each episode's mp4 beside its GIF ("mp4": the path relative to root)."""
+    records = write_gif_records(frames, root, folder, prefix)
+    root = pathlib.Path(root)
+    for record, path in zip(records, write_mp4s(frames, root / folder, prefix=prefix)):
+        record["mp4"] = str(path.relative_to(root))
+    return records
+
+
+__all__ = ["compose_frame", "mp4_frames", "rollout_frames", "write_gif", "write_gif_records", "write_gifs",
+           "write_mp4", "write_mp4s", "write_video_records"]

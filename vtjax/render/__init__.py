@@ -8,6 +8,7 @@
     pad = render.tactile_sensor(model, "palm_pad", exclude_geoms=render.subtree_geoms(model, "link0"))
     tac = render.imprint(pad, data.geom_xpos, data.geom_xmat)   # [84, 84] metres
     touching = render.contact_signal(tac)
+    frame = render.notebook_frame(obs["camera"], obs["tactile"], contact)   # NumPy: camera | imprint | flag
 """
 
 from vtjax.render.camera import (
@@ -20,6 +21,7 @@ from vtjax.render.camera import (
     render_camera,
 )
 from vtjax.render.dr_visual import NO_DR, VisualDRConfig, randomize_visual
+from vtjax.render.layout import notebook_frame
 from vtjax.render.raycast import Hit, cast
 from vtjax.render.scene import Scene, collision_geoms, scene_from_model, subtree_geoms, visible_geoms
 from vtjax.render.tactile import (
@@ -49,6 +51,7 @@ __all__ = [
     "default_visual_params",
     "imprint",
     "lights_from_model",
+    "notebook_frame",
     "randomize_visual",
     "render",
     "render_camera",
