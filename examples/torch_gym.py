@@ -1,4 +1,4 @@
-"""A PyTorch actor-critic on a vtjax Gymnasium vector env (torch tensors in and out, through DLPack).
+"""A ~50-line PyTorch actor-critic on a vtjax Gymnasium vector env (torch tensors in and out, through DLPack).
 
     python examples/torch_gym.py --task door --sensors camera,tactile,proprio --num-envs 8 --steps 50
 """

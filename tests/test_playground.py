@@ -1,0 +1,66 @@
+"""vtjax.playground: the MjxEnv interface (quick, shapes only) and a short Brax PPO run (slow tier).
+
+The interface test traces reset and step with `jax.eval_shape` (nothing compiles); it runs
+with or without mujoco_playground. The PPO run needs the `playground` extra and is skipped
+only where it is absent.
+"""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import vtjax.playground as vpg
+
+
+def test_interface_proprio():
+    env = vpg.make("door")
+    assert env.action_size == 6 and env.observation_size == 14
+    assert env.dt == pytest.approx(0.05) and env.sim_dt == pytest.approx(0.005) and env.n_substeps == 10
+    assert env.mj_model is env.env.mj_model and env.mjx_model is env.env.mjx_model
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    assert isinstance(state, vpg.State)
+    assert state.obs.shape == (14,) and state.obs.dtype == jnp.float32
+    assert set(state.metrics) == {"success", "contact"}
+    nxt = jax.eval_shape(env.step, state, jax.ShapeDtypeStruct((6,), jnp.float32))
+    assert jax.tree.structure(nxt) == jax.tree.structure(state)  # a loop carry for the trainer's scan
+    assert nxt.done.dtype == jnp.float32 and nxt.reward.shape == ()
+    if vpg.HAVE_PLAYGROUND:
+        from mujoco_playground._src import mjx_env
+
+        assert isinstance(env, mjx_env.MjxEnv)
+
+
+def test_interface_pixels_layout():
+    env = vpg.make("tactile_lift", sensors=("camera", "tactile", "proprio"), image_size=16)
+    size = env.observation_size
+    assert size == {"state": (18,), "pixels/camera": (16, 16, 3), "pixels/tactile": (16, 16, 2)}
+
+
+def test_unknown_task_is_refused():
+    with pytest.raises(ValueError, match="valid tasks"):
+        vpg.make("drawer")
+
+
+@pytest.mark.slow
+def test_brax_ppo_trains_a_few_thousand_steps():
+    pytest.importorskip("mujoco_playground")
+    ppo = pytest.importorskip("brax.training.agents.ppo.train")
+    from brax.training.agents.ppo import networks as ppo_networks
+    from mujoco_playground import wrapper
+
+    env = vpg.make("tactile_reach")
+    seen = []
+    _, params, metrics = ppo.train(
+        env, num_timesteps=2_000, episode_length=20, num_envs=8, batch_size=8, num_minibatches=2,
+        unroll_length=5, num_updates_per_batch=1, num_evals=2, num_eval_envs=8,
+        network_factory=functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=(16,),
+                                          value_hidden_layer_sizes=(16,)),
+        wrap_env_fn=functools.partial(wrapper.wrap_for_brax_training, full_reset=True),
+        progress_fn=lambda step, m: seen.append((step, m)), seed=0)
+    assert seen and seen[-1][0] >= 2_000
+    assert np.isfinite(float(metrics["eval/episode_reward"]))
+    assert "eval/episode_success" in metrics
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(params))
