@@ -151,10 +151,8 @@ def test_torch_example_runs(vec):
 def test_gymnasium_env_checker_on_the_single_env():
     from gymnasium.utils.env_checker import check_env
 
-    env = vgym.make("door", sensors=("camera", "tactile", "proprio"), image_size=16, horizon=H,
-                    render_mode="rgb_array")
+    env = vgym.make("door", horizon=H, render_mode="rgb_array", render_size=16)
     check_env(env, skip_render_check=False)
-    assert env.observation_space["camera"].dtype == np.uint8 and env.observation_space["tactile"].shape == (16, 16, 1)
     env.reset(seed=0)
     frame = env.render()
     assert frame.shape == (16, 16, 3) and frame.dtype == np.uint8

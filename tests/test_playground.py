@@ -44,9 +44,17 @@ def test_unknown_task_is_refused():
         vpg.make("drawer")
 
 
+def _device_put_replicated(x, devices):
+    """jax.device_put_replicated's documented drop-in: a leading axis of one copy per device."""
+    return jax.tree.map(lambda a: jax.device_put(jnp.stack([jnp.asarray(a)] * len(devices))), x)
+
+
 @pytest.mark.slow
-def test_brax_ppo_trains_a_few_thousand_steps():
+def test_brax_ppo_trains_a_few_thousand_steps(monkeypatch):
     pytest.importorskip("mujoco_playground")
+    # Brax 0.14.2's ppo.train still calls jax.device_put_replicated, which jax 0.10 removed.
+    if not hasattr(jax, "device_put_replicated") or "device_put_replicated" in getattr(jax, "_deprecations", {}):
+        monkeypatch.setattr(jax, "device_put_replicated", _device_put_replicated, raising=False)
     ppo = pytest.importorskip("brax.training.agents.ppo.train")
     from brax.training.agents.ppo import networks as ppo_networks
     from mujoco_playground import wrapper
