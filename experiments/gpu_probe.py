@@ -37,7 +37,7 @@ import jax.numpy as jnp  # noqa: E402
 
 from vtjax.agents import drqv2, frame_stack, make_config  # noqa: E402
 from vtjax.agents.config import COMPUTE_DTYPES  # noqa: E402
-from vtjax.train import TrainConfig, make_env, make_train, seed_map  # noqa: E402
+from vtjax.train import MULTI_SEED_LAYOUTS, TrainConfig, make_env, make_multi_seed, make_train, seed_map  # noqa: E402
 
 STEPS_PER_CALL = 10
 PROFILE_CALLS = 3  # traced calls per profiled row
@@ -208,9 +208,8 @@ def update_rows(seeds: int = 2, batch: int = 256, layouts=LAYOUTS, dtypes=("floa
             yield row
 
 
-def train_rows(num_envs: int = 16, dtypes=("float32",), chunk_steps: int = 50, capacity: int = 50_000,
-               profile_dir=None):
-    """The training chunk's env steps/s per dtype, and the env step alone at `num_envs`."""
+def env_step_row(num_envs: int, chunk_steps: int, profile_dir=None) -> dict:
+    """The env step alone (camera + tactile + proprio) at `num_envs`: the iteration's non-update part."""
     env = make_env(TrainConfig(num_envs=num_envs, chunk_steps=chunk_steps))
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), num_envs))
     actions = jax.random.uniform(jax.random.key(1), (chunk_steps, num_envs, env.action_size), minval=-1, maxval=1)
@@ -219,33 +218,58 @@ def train_rows(num_envs: int = 16, dtypes=("float32",), chunk_steps: int = 50, c
     row = {"what": "env step alone (camera+tactile+proprio)", "batch": num_envs,
            "per_s": num_envs * chunk_steps / dt, "ms_per_iteration": 1e3 * dt / chunk_steps, "compile_s": compile_s}
     row.update(profiled(profile_dir, f"env_step_{num_envs}", steps, lambda: (states, actions)))
-    yield row
-    for dtype in dtypes:
-        agent = make_config("mp_drqv2", compute_dtype=dtype, replay_capacity=capacity,
-                            num_seed_frames=num_envs * 10)
-        trainer = make_train(TrainConfig(num_envs=num_envs, chunk_steps=chunk_steps, agent=agent))
-        t0 = time.perf_counter()
-        ts = trainer.init(jax.random.key(0))
-        ts, summary = trainer.train_chunk(ts)
-        jax.block_until_ready(summary)
-        compile_s = time.perf_counter() - t0
-        times, updates = [], 0.0
-        for _ in range(4):
-            t0 = time.perf_counter()
-            ts, summary = trainer.train_chunk(ts)
-            updates = float(summary["updates"])  # blocks
-            times.append(time.perf_counter() - t0)
-        dt = sorted(times)[len(times) // 2]
-        row = {"what": "train chunk TactileReach VTP MP", "dtype": dtype, "num_envs": num_envs,
-               "env_steps_per_s": num_envs * chunk_steps / dt, "updates_per_s": updates / dt,
-               "ms_per_iteration": 1e3 * dt / chunk_steps, "compile_s": compile_s}
-        holder = [ts]
+    return row
 
-        def again():
-            holder[0], out = trainer.train_chunk(holder[0])
-            return out
-        row.update(profiled(profile_dir, f"chunk_{num_envs}_{dtype}", again, lambda: (), calls=1))
-        yield row
+
+def chunk_row(num_envs: int, dtype: str, seeds: int, layout: str, chunk_steps: int, capacity: int,
+              profile_dir=None) -> dict:
+    """The compiled training chunk (VTP MP) of `seeds` seeds in `layout`: env steps/s and updates/s in all."""
+    agent = make_config("mp_drqv2", compute_dtype=dtype, replay_capacity=capacity, num_seed_frames=num_envs * 10)
+    trainer = make_train(TrainConfig(num_envs=num_envs, chunk_steps=chunk_steps, agent=agent))
+    if seeds > 1:
+        multi = make_multi_seed(trainer, seeds, layout)
+        init, chunk = (lambda k: multi.init(jax.random.split(k, seeds))), multi.train_chunk
+    else:
+        init, chunk = trainer.init, trainer.train_chunk
+    t0 = time.perf_counter()
+    ts, summary = chunk(init(jax.random.key(0)))
+    jax.block_until_ready(summary)
+    compile_s = time.perf_counter() - t0
+    times, updates = [], 0.0
+    for _ in range(4):
+        t0 = time.perf_counter()
+        ts, summary = chunk(ts)
+        updates = float(jnp.sum(summary["updates"]))  # blocks
+        times.append(time.perf_counter() - t0)
+    dt = sorted(times)[len(times) // 2]
+    row = {"what": f"train chunk TactileReach VTP MP, {seeds} seed(s)" + (f" {layout}" if seeds > 1 else ""),
+           "dtype": dtype, "num_envs": num_envs, "seeds": seeds, "env_steps_per_s": seeds * num_envs * chunk_steps / dt,
+           "updates_per_s": updates / dt, "ms_per_iteration": 1e3 * dt / chunk_steps, "compile_s": compile_s}
+    holder = [ts]
+
+    def again():
+        holder[0], out = chunk(holder[0])
+        return out
+    label = f"chunk_{num_envs}_{dtype}" + (f"_{seeds}{layout}" if seeds > 1 else "")
+    row.update(profiled(profile_dir, label, again, lambda: (), calls=1))
+    return row
+
+
+def train_rows(num_envs: int = 16, dtypes=("float32",), seeds: int = 3, layouts=("interleaved",),
+               chunk_steps: int = 50, capacity: int = 50_000, profile_dir=None):
+    """Env step alone, then the chunk: the last dtype first (one seed, then `seeds` seeds per layout),
+    then the other dtypes with one seed, then the env step at seeds x num_envs."""
+    yield env_step_row(num_envs, chunk_steps, profile_dir)
+    first = dtypes[-1]
+    yield chunk_row(num_envs, first, 1, "", chunk_steps, capacity, profile_dir)
+    if seeds > 1:
+        yield chunk_row(num_envs, first, seeds, layouts[0], chunk_steps, capacity, profile_dir)
+    for dtype in dtypes[:-1]:
+        yield chunk_row(num_envs, dtype, 1, "", chunk_steps, capacity, profile_dir)
+    if seeds > 1:
+        yield env_step_row(seeds * num_envs, chunk_steps, profile_dir)
+        for layout in layouts[1:]:
+            yield chunk_row(num_envs, first, seeds, layout, chunk_steps, capacity, profile_dir)
 
 
 def _seed_map_update(upd, agents, keys):
@@ -275,6 +299,10 @@ def main(argv=None) -> int:
                    help=f"comma list of compute dtypes for the update and train rows (valid: {', '.join(COMPUTE_DTYPES)};"
                         " default: float32)")
     p.add_argument("--train-envs", type=int, default=16, help="envs of the train rows (default: 16)")
+    p.add_argument("--train-seeds", type=int, default=3, help="seeds of the multi-seed train rows (default: 3)")
+    p.add_argument("--train-layouts", default="interleaved,vmap",
+                   help=f"multi-seed layouts of the train rows, in this order (valid: {', '.join(MULTI_SEED_LAYOUTS)};"
+                        " default: interleaved,vmap)")
     p.add_argument("--profile", type=pathlib.Path, default=None,
                    help="folder for per-kernel tables of the update and train rows (default: no profile)")
     p.add_argument("--skip", default="", help="comma list of parts to skip: update, train, env")
@@ -282,6 +310,7 @@ def main(argv=None) -> int:
     skip = set(args.skip.split(","))
     layouts = _list(p, "--layouts", args.layouts, LAYOUTS)
     dtypes = _list(p, "--dtypes", args.dtypes, COMPUTE_DTYPES)
+    train_layouts = _list(p, "--train-layouts", args.train_layouts, MULTI_SEED_LAYOUTS)
     if args.profile is not None:
         args.profile.mkdir(parents=True, exist_ok=True)
     header = {"what": "machine", "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
@@ -290,7 +319,8 @@ def main(argv=None) -> int:
     if "update" not in skip:
         parts.append(update_rows(batch=args.update_batch, layouts=layouts, dtypes=dtypes, profile_dir=args.profile))
     if "train" not in skip:
-        parts.append(train_rows(num_envs=args.train_envs, dtypes=dtypes, profile_dir=args.profile))
+        parts.append(train_rows(num_envs=args.train_envs, dtypes=dtypes, seeds=args.train_seeds,
+                                layouts=train_layouts, profile_dir=args.profile))
     if "env" not in skip:
         parts.extend(env_rows(int(b)) for b in args.batch.split(","))
     with open(args.out, "a") as f:

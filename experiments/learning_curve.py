@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import pathlib
 import sys
@@ -39,7 +40,7 @@ from runfolders import PROTOCOL_DR, PROTOCOL_FILE  # noqa: E402
 from vtjax import checkpoint as ckpt  # noqa: E402
 from vtjax.agents import drqv2, make_config  # noqa: E402
 from vtjax.agents.config import VARIANTS  # noqa: E402
-from vtjax.train import TrainConfig, check_config, evaluate, make_train  # noqa: E402
+from vtjax.train import MULTI_SEED_LAYOUTS, TrainConfig, check_config, evaluate, make_multi_seed, make_train  # noqa: E402
 
 RESOLVED = "resolved_config"  # config.json's TrainConfig as a dict ("config" would mark a run.py folder)
 PROTOCOL_KEY = 10**9  # the protocol's episodes: fold_in(key(seed), PROTOCOL_KEY)
@@ -59,7 +60,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk-steps", type=int, default=125, help="iterations (one step of every env) per compiled chunk")
     p.add_argument("--eval-every", type=int, default=10_000, help="agent steps between evaluations")
     p.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation (mean action)")
-    p.add_argument("--seed", type=int, default=0, help="the run's seed")
+    p.add_argument("--seed", type=int, default=0, help="the run's seed (the first seed with --seeds)")
+    p.add_argument("--seeds", type=int, default=1,
+                   help="train seeds SEED .. SEED+N-1 in one program; --out must then contain '{seed}'")
+    p.add_argument("--layout", choices=MULTI_SEED_LAYOUTS, default="interleaved",
+                   help="how --seeds share the device (vtjax.train.make_multi_seed)")
     p.add_argument("--image-size", type=int, default=TrainConfig.image_size,
                    help="camera and tactile image side in pixels")
     p.add_argument("--horizon", type=int, default=TrainConfig.horizon, help="control steps per episode")
@@ -88,6 +93,10 @@ def main(argv=None) -> int:
         p.error("--out RUN_DIR is required (or --protocol-of RUN_DIR)")
     if args.steps <= 0:
         p.error(f"--steps must be positive, got {args.steps}")
+    if args.seeds <= 0:
+        p.error(f"--seeds must be positive, got {args.seeds}")
+    if args.seeds > 1 and "{seed}" not in str(args.out):
+        p.error(f"--seeds {args.seeds} writes one folder per seed: --out must contain '{{seed}}', got {args.out}")
     try:
         overrides = run_cli._parse_set(args.set)
         agent = ckpt.agent_from_dict(overrides["agent"], base=make_config(args.agent, num_train_steps=args.steps))
@@ -98,60 +107,85 @@ def main(argv=None) -> int:
         check_config(cfg)
     except (run_cli.UsageError, ValueError) as e:
         p.error(str(e))
-    if args.out.exists() and any(args.out.iterdir()):
-        p.error(f"{args.out} exists and is not empty; choose another --out")
-    args.out.mkdir(parents=True, exist_ok=True)
-    resolved = {k: getattr(cfg, k) for k in ("num_envs", "chunk_steps", "eval_every", "eval_episodes", "seed",
+    seeds = list(range(cfg.seed, cfg.seed + args.seeds))
+    outs = [pathlib.Path(str(args.out).replace("{seed}", str(s))) for s in seeds]
+    for out in outs:
+        if out.exists() and any(out.iterdir()):
+            p.error(f"{out} exists and is not empty; choose another --out")
+    resolved = {k: getattr(cfg, k) for k in ("num_envs", "chunk_steps", "eval_every", "eval_episodes",
                                               "image_size", "horizon")}  # the flags as --set left them
-    (args.out / "config.json").write_text(json.dumps({"argv": sys.argv, "device": str(jax.devices()[0]),
-                                                      "jax": jax.__version__, **vars(args), **resolved,
-                                                      "steps": cfg.steps, "out": str(args.out),
-                                                      RESOLVED: ckpt.config_to_dict(cfg)},
-                                                     indent=2, default=str))
+    cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
+    for out, c in zip(outs, cfgs):
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps({"argv": sys.argv, "device": str(jax.devices()[0]),
+                                                     "jax": jax.__version__, **vars(args), **resolved, "seed": c.seed,
+                                                     "steps": c.steps, "out": str(out),
+                                                     RESOLVED: ckpt.config_to_dict(c)},
+                                                    indent=2, default=str))
     trainer = make_train(cfg)
-    key = jax.random.key(cfg.seed)
-    ts = trainer.init(key)
+    keys = [jax.random.key(s) for s in seeds]
+    if len(seeds) == 1:
+        ts, chunk = trainer.init(keys[0]), trainer.train_chunk
+        evaluate_all = lambda agents, ks: [trainer.evaluate(agents, ks[0])]  # noqa: E731
+        agent_of = lambda agents, i: agents  # noqa: E731
+    else:
+        multi = make_multi_seed(trainer, len(seeds), args.layout)
+        ts, chunk = multi.init(jax.numpy.stack(keys)), multi.train_chunk
+        agent_of = lambda agents, i: jax.tree.map(lambda x: x[i], agents)  # noqa: E731
+        evaluate_all = lambda agents, ks: [trainer.evaluate(agent_of(agents, i), k) for i, k in enumerate(ks)]  # noqa: E731
     per_chunk = cfg.chunk_steps * cfg.num_envs
     n_chunks = -(-cfg.steps // per_chunk)
-    evals = []
+    evals = [[] for _ in seeds]
     t_start = time.perf_counter()
-    with open(args.out / "metrics.csv", "w", newline="") as f:
-        writer = None
-        next_eval = 0
+    files = [open(out / "metrics.csv", "w", newline="") for out in outs]
+    writers = [None for _ in seeds]
+    next_eval = 0
+    try:
         for i in range(n_chunks):
             t0 = time.perf_counter()
-            ts, summary = trainer.train_chunk(ts)
-            summary = {k: float(v) for k, v in jax.device_get(summary).items()}
+            ts, summary = chunk(ts)
+            summary = jax.device_get(summary)
             dt = time.perf_counter() - t0
-            step = int(ts.step)
-            row = {"step": step, "wall_s": round(time.perf_counter() - t_start, 2), "chunk_s": round(dt, 3),
-                   "env_steps_per_s": per_chunk / dt, "updates_per_s": summary["updates"] / dt, **summary}
-            if step >= next_eval or i == n_chunks - 1:
+            step = int(np.max(np.asarray(ts.step)))
+            due = step >= next_eval or i == n_chunks - 1
+            if due:
                 # the policy alone, as --protocol-of reads it back: the same program, the same numbers
-                policy = drqv2.policy_only(ts.agent)
-                result = jax.device_get(trainer.evaluate(policy, jax.random.fold_in(key, step)))
-                row.update(eval_return=float(np.mean(result["return"])), eval_return_std=float(np.std(result["return"])),
-                           eval_success=float(np.mean(result["success"])),
-                           eval_contacts=float(np.mean(result["contacts"])))
-                evals.append({"step": step, **{k: np.asarray(v).tolist() for k, v in result.items()}})
-                (args.out / "eval.json").write_text(json.dumps(evals, indent=1))
-                ckpt.save_policy(args.out / ckpt.POLICY_FILE, policy, step)
+                policies = drqv2.policy_only(ts.agent)
+                results = jax.device_get(evaluate_all(policies, [jax.random.fold_in(k, step) for k in keys]))
                 next_eval += cfg.eval_every
-            if writer is None:
-                names = list(row) + [k for k in ("eval_return", "eval_return_std", "eval_success", "eval_contacts")
-                                     if k not in row]
-                writer = csv.DictWriter(f, fieldnames=names)
-                writer.writeheader()
-            writer.writerow(row)
-            f.flush()
-            print(f"step {step:>7} | {row['env_steps_per_s']:7.0f} steps/s | {row['updates_per_s']:6.0f} upd/s | "
-                  f"train ret {summary['train_episode_return']:7.2f} | eval {row.get('eval_return', float('nan')):7.2f}",
-                  flush=True)
+            for j, (out, f) in enumerate(zip(outs, files)):
+                own = {k: float(np.asarray(v).reshape(-1)[j if len(seeds) > 1 else 0]) for k, v in summary.items()}
+                row = {"step": step, "wall_s": round(time.perf_counter() - t_start, 2), "chunk_s": round(dt, 3),
+                       "env_steps_per_s": per_chunk / dt, "updates_per_s": own["updates"] / dt, **own}
+                if due:
+                    result = results[j]
+                    row.update(eval_return=float(np.mean(result["return"])),
+                               eval_return_std=float(np.std(result["return"])),
+                               eval_success=float(np.mean(result["success"])),
+                               eval_contacts=float(np.mean(result["contacts"])))
+                    evals[j].append({"step": step, **{k: np.asarray(v).tolist() for k, v in result.items()}})
+                    (out / "eval.json").write_text(json.dumps(evals[j], indent=1))
+                    ckpt.save_policy(out / ckpt.POLICY_FILE, agent_of(policies, j), step)
+                if writers[j] is None:
+                    names = list(row) + [k for k in ("eval_return", "eval_return_std", "eval_success", "eval_contacts")
+                                         if k not in row]
+                    writers[j] = csv.DictWriter(f, fieldnames=names)
+                    writers[j].writeheader()
+                writers[j].writerow(row)
+                f.flush()
+                print(f"seed {seeds[j]} step {step:>7} | {row['env_steps_per_s']:7.0f} steps/s | "
+                      f"{row['updates_per_s']:6.0f} upd/s | train ret {own['train_episode_return']:7.2f} | "
+                      f"eval {row.get('eval_return', float('nan')):7.2f}", flush=True)
+    finally:
+        for f in files:
+            f.close()
     if args.protocol_episodes:
-        protocol = evaluate_protocols(trainer, drqv2.policy_only(ts.agent), jax.random.fold_in(key, PROTOCOL_KEY),
-                                      args.protocol_episodes)
-        protocol.update(step=int(ts.step), seed=cfg.seed, wall_s=round(time.perf_counter() - t_start, 1))
-        _write_protocol(args.out, protocol)
+        for j, (out, s) in enumerate(zip(outs, seeds)):
+            protocol = evaluate_protocols(trainer, drqv2.policy_only(agent_of(ts.agent, j)),
+                                          jax.random.fold_in(keys[j], PROTOCOL_KEY), args.protocol_episodes)
+            protocol.update(step=int(np.asarray(ts.step).reshape(-1)[j]), seed=s,
+                            wall_s=round(time.perf_counter() - t_start, 1))
+            _write_protocol(out, protocol)
     return 0
 
 

@@ -99,7 +99,7 @@ def test_interleaved_layouts_train_like_each_seed_alone(layout):
     alone = []
     for k in keys:
         ts = trainer.init(k)
-        start = jax.tree.leaves(ts.agent.params)
+        start = [np.asarray(x) for x in jax.tree.leaves(ts.agent.params)]  # the chunk donates ts
         for _ in range(2):
             ts, summary = trainer.train_chunk(ts)
         alone.append((start, ts, summary))
