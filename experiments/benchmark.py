@@ -75,7 +75,7 @@ ROBOSUITE_ENVS = ("Lift", "Door")
 ROBOSUITE_VARIANTS = ("default", "tuned", "none")
 ROBOSUITE_VENV = pathlib.Path(os.environ.get("VTJAX_ROBOSUITE_VENV",
                                              pathlib.Path.home() / ".cache" / "vtjax" / "robosuite-venv"))
-REPLAY_TARGET_BYTES = 30_000  # issue 6: camera + palm tactile at most 30 KB per transition
+REPLAY_TARGET_BYTES = 30_000  # target: camera + palm tactile at most 30 KB per transition
 
 
 # --------------------------------------------------------------------------------------------

@@ -286,7 +286,7 @@ class Checkpoints:
             restored = self._manager.restore(step, args=ocp.args.Composite(**args))
             out = {}
             for name, template in templates.items():
-                if name in meta.get("checksums", {}):  # steps saved before checksums were added have none
+                if name in meta.get("checksums", {}):  # checksums are optional in a step's metadata
                     _verify(restored[name], meta["checksums"][name])
                 out[name] = _wrap_keys(restored[name], template, meta["key_impls"].get(name, {}))
                 _check_like(out[name], template)

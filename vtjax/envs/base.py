@@ -51,17 +51,11 @@ PAD_CONTACT_DEPTH = 1e-4
 def mass_matrix_layout(backend: str | None = None) -> mujoco.mjtJacobian:
     """The mass-matrix layout the env's model uses on `backend` (default: JAX's default backend).
 
-    Sparse on CPU, dense elsewhere (MJX's own choice for small models on GPU). MJX factors a
-    dense mass matrix with LAPACK's batched Cholesky and a sparse one in plain jnp. jaxlib 0.10's
-    CPU LAPACK kernels split a batch over XLA's intra-op thread pool and block until it is done,
-    from inside a pool thread; the forward pass's factorisation and the Euler integrator's
-    damping solve are independent, so XLA may run both at once, and with as many of them as the
-    pool has threads (2 on a 2-core machine) every thread waits for the others and the program
-    deadlocks at 0% CPU. It did so for TactileLift at 256 envs x 500 steps in 2 of 2 tries with
-    the dense layout. With the sparse layout the LAPACK calls left (the OSC's inverses, the
-    Newton solver's Cholesky) form one chain, each waiting for the previous one's result, so
-    they never run at once. Both layouts are the same physics: the C MuJoCo oracle tests compare
-    MJX against C MuJoCo on this same model.
+    Sparse on CPU, dense elsewhere (MJX's own choice for small models on GPU). Why: with the
+    dense layout MJX factors with jaxlib 0.10's CPU LAPACK Cholesky, which blocks inside XLA's
+    intra-op pool, so two independent factorisations running at once can deadlock a 2-thread
+    pool; the sparse layout leaves one chain of LAPACK calls. Same physics either way (the C
+    MuJoCo oracle tests); BENCHMARKS.md ("Physics settings and why") has the measurements.
     """
     backend = backend or jax.default_backend()
     return mujoco.mjtJacobian.mjJAC_SPARSE if backend == "cpu" else mujoco.mjtJacobian.mjJAC_DENSE
