@@ -1,4 +1,4 @@
-"""Shared, compiled-once fixtures for the env tests (each compile costs 15-40 s on 2 cores)."""
+"""Shared, compiled-once fixtures for the env tests (an env program takes a minute or more to compile on 2 cores)."""
 
 import jax
 import jax.numpy as jnp
@@ -22,22 +22,28 @@ class Compiled:
         return jax.random.split(jax.random.key(seed), n)
 
 
+_COMPILED: dict = {}
+
+
+def _compiled(task, **kwargs) -> Compiled:
+    """One Compiled per (task, make kwargs) for the session: a test reusing it hits jax's in-memory
+    cache, where a fresh jit of the same env can miss the persistent cache (its lowered module's
+    private function names depend on what the process traced before)."""
+    key = (task, tuple(sorted(kwargs.items())))
+    if key not in _COMPILED:
+        _COMPILED[key] = Compiled(vtjax.make(task, **kwargs))
+    return _COMPILED[key]
+
+
 @pytest.fixture(scope="session", params=vtjax.TASKS)
 def compiled(request):
-    return Compiled(vtjax.make(request.param, horizon=8))
+    return _compiled(request.param, horizon=8)
 
 
 @pytest.fixture(scope="session")
 def compiled_by_task():
-    cache = {}
-
-    def get(task, **kwargs):
-        key = (task, tuple(sorted(kwargs.items())))
-        if key not in cache:
-            cache[key] = Compiled(vtjax.make(task, **kwargs))
-        return cache[key]
-
-    return get
+    """compiled_by_task(task, **make_kwargs) -> the session's Compiled (`compiled`'s own for horizon=8)."""
+    return _compiled
 
 
 def zeros_action(env, n=BATCH):

@@ -22,7 +22,8 @@ def _c_model(env, sys):
 def test_mjx_matches_c_mujoco(compiled):
     """Same initial state, same per-substep controls: MJX and mj_step give the same trajectory."""
     env = compiled.env
-    state = jax.jit(env.reset)(jax.random.key(3))
+    # The first env of the fixture's batched reset: no unbatched reset program to compile.
+    state = jax.tree.map(lambda x: x[0], compiled.reset(compiled.keys(seed=3)))
     rng = np.random.default_rng(0)
     m = _c_model(env, state.info["sys"])
     d = mujoco.MjData(m)
@@ -103,8 +104,8 @@ def test_auto_reset_at_horizon_keeps_episode_metrics(compiled):
 def test_batch_step_equals_vmapped_step_across_a_reset(compiled_by_task):
     """batch_step (lax.select auto-reset) against vmap(step) (lax.cond), over a horizon-8 reset.
 
-    The vmapped step is the `compiled` fixture's program (door, horizon 8, batch 4; a cache hit
-    here), so only batch_step compiles.
+    The vmapped reset and step are the `compiled` fixture's own door programs (horizon 8, batch 4),
+    so only batch_step compiles.
     """
     c = compiled_by_task("door", horizon=8)
     env = c.env

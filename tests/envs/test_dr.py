@@ -46,7 +46,7 @@ def test_dr_dynamics_changes_friction_per_env_in_a_batch():
     assert np.all(np.abs(friction - 1.0) <= 0.1 + 1e-6)
 
 
-def test_no_dr_means_no_model_fields():
-    env = vtjax.make("tactile_reach")
-    state = jax.jit(env.reset)(jax.random.key(0))
+def test_no_dr_means_no_model_fields(compiled_by_task):
+    c = compiled_by_task("tactile_reach", horizon=8)  # test_base's program: compiled once per session
+    state = c.reset(c.keys())
     assert state.info["sys"] == {}

@@ -49,8 +49,14 @@ def test_site_jacobian_matches_mj_jac_site(reach_env):
     np.testing.assert_allclose(jac[3:], jacr[:, list(env.arm.dof)], atol=1e-5)
 
 
-def test_goal_respects_per_step_limits(reach_env):
-    state = jax.jit(reach_env.reset)(jax.random.key(0))
+def _reset(compiled_by_task, seed):
+    """One reset TactileReach state from test_base's batched reset program (the horizon does not enter reset)."""
+    c = compiled_by_task("tactile_reach", horizon=8)
+    return jax.tree.map(lambda x: x[0], c.reset(c.keys(seed=seed)))
+
+
+def test_goal_respects_per_step_limits(reach_env, compiled_by_task):
+    state = _reset(compiled_by_task, 0)
     pos, mat = osc.ee_pose(state.data, reach_env.arm)
     for action in ([1, 1, 1, 1, 1, 1], [-7, 3, 0.2, -9, 0, 4], [0.5, 0, 0, 0, 0, 0]):
         goal = osc.set_goal(state.data, reach_env.arm, jnp.asarray(action, jnp.float32))
@@ -63,10 +69,10 @@ def test_goal_respects_per_step_limits(reach_env):
     np.testing.assert_allclose(np.asarray(goal.pos - pos), [0.025, 0, 0], atol=1e-6)
 
 
-def test_osc_drives_end_effector_to_commanded_pose(reach_env):
+def test_osc_drives_end_effector_to_commanded_pose(reach_env, compiled_by_task):
     """Closed loop toward a pose 8 cm and 0.3 rad away: both errors shrink to near zero."""
     env = reach_env
-    state = jax.jit(env.reset)(jax.random.key(1))
+    state = _reset(compiled_by_task, 1)
     p0, r0 = osc.ee_pose(state.data, env.arm)
     target_pos = p0 + jnp.array([0.06, -0.04, -0.03])
     target_mat = osc.axis_angle_to_mat(jnp.array([0.0, 0.0, 0.3])) @ r0

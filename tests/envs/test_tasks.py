@@ -113,12 +113,13 @@ def test_door_shaped_reward(door):
     assert float(reward) == pytest.approx(expected, rel=1e-4)
 
 
-def test_door_latch_holds_until_handle_turns(door):
+def test_door_latch_holds_until_handle_turns(door, compiled_by_task):
     """A steady push on the panel: the shut door stays shut; with the handle turned it opens."""
-    state = jax.jit(door.reset)(jax.random.key(0))
+    c = compiled_by_task("door", horizon=8)  # test_base's reset and physics_step programs
+    state = jax.tree.map(lambda x: x[0], c.reset(c.keys()))
     hinge_dof = int(door.mj_model.jnt_dofadr[mujoco.mj_name2id(door.mj_model, mujoco.mjtObj.mjOBJ_JOINT, "hinge")])
     latch_dof = int(door.mj_model.jnt_dofadr[mujoco.mj_name2id(door.mj_model, mujoco.mjtObj.mjOBJ_JOINT, "latch")])
-    step = jax.jit(door.physics_step)
+    step = c.physics_step
 
     def push(turn_handle):
         data = state.data
