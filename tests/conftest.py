@@ -33,19 +33,49 @@ jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
+# VTJAX_COMPILE_LOG=FILE appends one JSON line per XLA compile (test, program, seconds, cache hit),
+# the measure behind tests/README.md's table.
+_COMPILE_LOG = os.environ.get("VTJAX_COMPILE_LOG")
+_current = {"test": "collection", "hit": False}
+
+if _COMPILE_LOG:
+    import json
+
+    from jax import monitoring
+
+    def _on_event(event, **kwargs):
+        if event == "/jax/compilation_cache/cache_hits":
+            _current["hit"] = True
+
+    def _on_duration(event, duration_secs, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            record = {"test": _current["test"], "fun": kwargs.get("fun_name"), "s": round(duration_secs, 2),
+                      "hit": _current["hit"], "pid": os.getpid()}
+            _current["hit"] = False
+            with open(_COMPILE_LOG, "a") as f:
+                f.write(json.dumps(record) + "\n")
+
+    monitoring.register_event_listener(_on_event)
+    monitoring.register_event_duration_secs_listener(_on_duration)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    _current["test"] = item.nodeid  # fixtures' compiles count for the first test that needs them
+    return (yield)
+
 
 # --- Two tiers --------------------------------------------------------------------------
 # `pytest tests` (the README's command, and CI's) runs the quick tier: every unit and oracle
-# test at tiny sizes, 30-39 minutes on 2 cores from a cold compilation cache (measured). Tests
-# marked `slow` (learning on CPU, kill-and-resume of real runs, the sharded 4-device programs,
-# ...) each compile and run for minutes; they run with `--full` (or VTJAX_FULL_TESTS=1), which
-# also grows the stress rollouts to full size (tests/envs/test_stability.py): about 70 minutes
-# more on 2 cores.
+# test at tiny sizes; its time is compilation (tests/README.md: the measured table). Tests marked
+# `slow` (learning on CPU, kill-and-resume of real runs, the sharded 4-device programs, ...) each
+# compile and run for minutes; they run with `--full` (or VTJAX_FULL_TESTS=1), which also grows
+# the stress rollouts to full size (tests/envs/test_stability.py).
 
 
 def pytest_addoption(parser):
     parser.addoption("--full", action="store_true", default=False,
-                     help="also run the slow tier (tests marked `slow`, full-size stress; ~70 min more on 2 cores)")
+                     help="also run the slow tier (tests marked `slow`, full-size stress)")
 
 
 def pytest_configure(config):
