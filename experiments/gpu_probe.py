@@ -8,9 +8,10 @@ Rows (one JSON object per line, written as they come, so a run cut short keeps i
   for each ``--dtypes`` compute dtype, for one seed and for 2 seeds under `vmap`, `lax.map`
   and `vtjax.train.seed_map` (one after another, in place: the layout `make_multi_seed`
   trains with);
-* ``train``: the compiled training chunk (TactileReach, camera + tactile + proprio, VTP MP,
-  ``--train-envs`` envs, DrQ-v2's update ratio) in env steps/s and updates/s per dtype, and
-  the env step alone at that batch, the part of an iteration that is not updates;
+* ``train``: the env step alone at ``--train-envs`` envs (the part of an iteration that is not
+  updates), then the compiled training chunk (TactileReach, camera + tactile + proprio, VTP MP,
+  DrQ-v2's update ratio) in env steps/s and updates/s: per dtype with one seed, and with
+  ``--train-seeds`` seeds in each ``--train-layouts`` layout of `vtjax.train.make_multi_seed`;
 * ``env``: physics-only, camera, tactile and full env control steps/s at the ``--batch`` sizes.
 
 With ``--profile DIR`` each update and chunk row is also traced (`jax.profiler`) and DIR gets
