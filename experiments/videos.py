@@ -122,6 +122,20 @@ def compose_frame(camera: np.ndarray, tactile: np.ndarray, height: int = TARGET_
     return out
 
 
+def _episode(camera, tactile, reward):
+    """(camera, tactile, return so far per step or None) of one episode, its shapes checked."""
+    camera, tactile = np.asarray(camera), np.asarray(tactile)
+    if camera.shape[0] != tactile.shape[0] or camera.ndim != 4 or tactile.ndim != 4:
+        raise ValueError(f"expected camera [T, H, W, 3] and tactile [T, R, R, pads] of the same T, got "
+                         f"{camera.shape} and {tactile.shape}")
+    return camera, tactile, (np.cumsum(np.asarray(reward, np.float64)) if reward is not None else None)
+
+
+def _caption(title: str, t: int, returns) -> str:
+    text = f"{title}  t={t}" if title else f"t={t}"
+    return text + (f"  return {returns[t]:.2f}" if returns is not None else "")
+
+
 def write_gif(path: str | pathlib.Path, camera: np.ndarray, tactile: np.ndarray, reward: np.ndarray | None = None,
               contact: np.ndarray | None = None, fps: float = 20.0, every: int = 1,
               height: int = TARGET_HEIGHT, title: str = "") -> pathlib.Path:
@@ -135,20 +149,14 @@ def write_gif(path: str | pathlib.Path, camera: np.ndarray, tactile: np.ndarray,
 
     if every < 1:
         raise ValueError(f"every must be a positive integer, got {every!r}")
-    camera, tactile = np.asarray(camera), np.asarray(tactile)
-    if camera.shape[0] != tactile.shape[0] or camera.ndim != 4 or tactile.ndim != 4:
-        raise ValueError(f"expected camera [T, H, W, 3] and tactile [T, R, R, pads] of the same T, got "
-                         f"{camera.shape} and {tactile.shape}")
-    returns = np.cumsum(np.asarray(reward, np.float64)) if reward is not None else None
+    camera, tactile, returns = _episode(camera, tactile, reward)
     images = []
     for t in range(0, camera.shape[0], every):
         body = compose_frame(camera[t], tactile[t], height)
         frame = np.full((body.shape[0] + CAPTION_H, body.shape[1], 3), 20, np.uint8)
         frame[CAPTION_H:] = body
         img = Image.fromarray(frame)
-        text = f"{title}  t={t}" if title else f"t={t}"
-        if returns is not None:
-            text += f"  return {returns[t]:.2f}"
+        text = _caption(title, t, returns)
         if contact is not None and bool(np.asarray(contact)[t]):
             text += "  contact"
         ImageDraw.Draw(img).text((GAP, 2), text, fill=(235, 235, 235))
@@ -185,16 +193,10 @@ def mp4_frames(camera: np.ndarray, tactile: np.ndarray, reward: np.ndarray | Non
                contact: np.ndarray | None = None, height: int = TARGET_HEIGHT, title: str = "") -> np.ndarray:
     """uint8[T, H, W, 3]: one `render.notebook_frame` per step (camera | heat maps | contact flag) with a
     caption of `title`, the step and the return so far, padded to even sides for H.264's yuv420p."""
-    camera, tactile = np.asarray(camera), np.asarray(tactile)
-    if camera.shape[0] != tactile.shape[0] or camera.ndim != 4 or tactile.ndim != 4:
-        raise ValueError(f"expected camera [T, H, W, 3] and tactile [T, R, R, pads] of the same T, got "
-                         f"{camera.shape} and {tactile.shape}")
-    returns = np.cumsum(np.asarray(reward, np.float64)) if reward is not None else None
+    camera, tactile, returns = _episode(camera, tactile, reward)
     out = []
     for t in range(camera.shape[0]):
-        text = f"{title}  t={t}" if title else f"t={t}"
-        if returns is not None:
-            text += f"  return {returns[t]:.2f}"
+        text = _caption(title, t, returns)
         flag = bool(np.asarray(contact)[t]) if contact is not None else False
         out.append(render.notebook_frame(camera[t], tactile[t], flag, height=height, text=text))
     frames = np.stack(out)

@@ -18,6 +18,7 @@ One agent step is one 20 Hz control step of one env; `step` counts them over all
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Callable, NamedTuple
 
@@ -112,7 +113,26 @@ def make_env(cfg: TrainConfig, dr=None):
 
 
 def make_train(cfg: TrainConfig) -> Trainer:
+    """The compiled functions of a run of `cfg` (see the module docstring).
+
+    Trainers are memoised per config (the seed aside: it only picks keys, which are arguments),
+    so a second run of the same config in one process reuses the compiled programs: a fresh
+    trace can lower to differently named functions, which the persistent cache would miss.
+    """
     check_config(cfg)
+    try:
+        trainer = _make_train_cached(dataclasses.replace(cfg, seed=0))
+    except TypeError:  # an unhashable field (a list for a tuple): build it uncached
+        trainer = _make_train(cfg)
+    return trainer._replace(config=cfg)
+
+
+@functools.lru_cache(maxsize=8)
+def _make_train_cached(cfg: TrainConfig) -> Trainer:
+    return _make_train(cfg)
+
+
+def _make_train(cfg: TrainConfig) -> Trainer:
     agent_cfg = cfg.agent
     env = make_env(cfg, dr=agent_cfg.train_dr)
     eval_env = make_env(cfg, dr=None)
