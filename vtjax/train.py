@@ -325,19 +325,20 @@ def evaluate_seeds(trainer: Trainer, agents: drqv2.AgentState, keys: jax.Array) 
     return _stack([trainer.evaluate(jax.tree.map(lambda x: x[i], agents), keys[i]) for i in range(keys.shape[0])])
 
 
-def seed_map(fn, stacked):
-    """fn(state) -> (state, out) over the leading seed axis, one seed after another, in place.
+def seed_map(fn, stacked, *inputs):
+    """fn(state, *inputs) -> (state, out) over the leading seed axis, one seed after another, in place.
 
     Unlike `lax.map`, the stacked state is a `fori_loop` carry, so each seed's slice is
     updated in place and the program holds one extra seed's temporaries, not a second stack.
+    `inputs` (also stacked over seeds) are read per seed and never written back.
     """
     seeds = jax.tree.leaves(stacked)[0].shape[0]
-    _, out_shape = jax.eval_shape(fn, _index(stacked, 0))
+    _, out_shape = jax.eval_shape(fn, _index(stacked, 0), *_index(inputs, 0))
     outs = jax.tree.map(lambda a: jnp.zeros((seeds,) + a.shape, a.dtype), out_shape)
 
     def body(i, carry):
         stacked, outs = carry
-        new, out = fn(_index(stacked, i))
+        new, out = fn(_index(stacked, i), *_index(inputs, i))
         put = lambda xs, x: jax.lax.dynamic_update_index_in_dim(xs, x, i, 0)  # noqa: E731
         return jax.tree.map(put, stacked, new), jax.tree.map(put, outs, out)
 
@@ -355,14 +356,14 @@ def make_multi_seed(trainer: Trainer, seeds: int, layout: str = "chunks") -> Mul
 
     * ``"chunks"``: each seed's whole chunk after the other's (`seed_map`): every seed computes
       exactly what `trainer.train_chunk` computes alone.
-    * ``"interleaved"``: every iteration steps all seeds' envs as one batch (S x N envs, the
-      env step costs about what one seed's does where it is latency-bound), then runs each
+    * ``"interleaved"``: every iteration steps all seeds' envs as one batch (S x N envs: where
+      the env step is latency-bound, a larger batch should cost little more), then runs each
       seed's update round in turn on its own replay.
     * ``"vmap"``: the same, with the seeds' update rounds batched by `vmap` (on a GPU the
       convolutions become grouped convolutions).
 
     The interleaved layouts equal training each seed alone up to float rounding (the env and
-    act programs are batched differently); tests/test_train.py checks each. `init` and
+    act programs are batched differently); tests/test_multi_seed.py checks each. `init` and
     `evaluate` call the single-seed functions per seed (already compiled) and stack or split
     the results.
     """
@@ -393,16 +394,7 @@ def _interleaved_chunk(trainer: Trainer, seeds: int, batched_updates: bool):
     def learn(agents, buffers, keys, steps):
         if batched_updates:
             return jax.vmap(parts.update_round)(agents, buffers, keys, steps)
-        _, out_shape = jax.eval_shape(parts.update_round, _index(agents, 0), _index(buffers, 0), keys[0], steps[0])
-        outs = jax.tree.map(lambda a: jnp.zeros((seeds,) + a.shape, a.dtype), out_shape)
-
-        def body(i, carry):
-            agents, outs = carry
-            agent, out = parts.update_round(_index(agents, i), _index(buffers, i), keys[i], steps[i])
-            put = lambda xs, x: jax.lax.dynamic_update_index_in_dim(xs, x, i, 0)  # noqa: E731
-            return jax.tree.map(put, agents, agent), jax.tree.map(put, outs, out)
-
-        return jax.lax.fori_loop(0, seeds, body, (agents, outs))
+        return seed_map(parts.update_round, agents, buffers, keys, steps)  # replays read in place
 
     def skipped():
         return jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,) + x.shape), parts.skipped_round())
