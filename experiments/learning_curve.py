@@ -132,7 +132,8 @@ def main(argv=None) -> int:
         multi = make_multi_seed(trainer, len(seeds), args.layout)
         ts, chunk = multi.init(jax.numpy.stack(keys)), multi.train_chunk
         agent_of = lambda agents, i: jax.tree.map(lambda x: x[i], agents)  # noqa: E731
-        evaluate_all = lambda agents, ks: [trainer.evaluate(agent_of(agents, i), k) for i, k in enumerate(ks)]  # noqa: E731
+        evaluate_all = lambda agents, ks: [agent_of(r, i) for r in [multi.evaluate(agents, jax.numpy.stack(ks))]  # noqa: E731
+                                           for i in range(len(ks))]
     per_chunk = cfg.chunk_steps * cfg.num_envs
     n_chunks = -(-cfg.steps // per_chunk)
     evals = [[] for _ in seeds]
