@@ -27,6 +27,7 @@ import argparse
 import csv
 import dataclasses
 import datetime
+import functools
 import io
 import json
 import os
@@ -179,30 +180,42 @@ def _summary(result: dict) -> dict:
             "per_episode": {k: np.asarray(v, np.float64).tolist() for k, v in result.items()}}
 
 
+@functools.lru_cache(maxsize=8)
+def _protocol_env(cfg: train.TrainConfig, protocol: str):
+    env = train.make_env(cfg, dr=None)
+    return env if protocol == "same" else env.with_dr(PROTOCOL_DR[protocol])
+
+
+@functools.lru_cache(maxsize=16)
+def _protocol_program(cfg: train.TrainConfig, protocol: str, episodes: int):
+    """One jitted evaluation per (config, protocol, episodes) and process: a fresh trace of the
+    same program lowers to other function names and misses the persistent compilation cache."""
+    env = _protocol_env(cfg, protocol)
+    return jax.jit(lambda agent, key: train.evaluate(agent, env, key, episodes))
+
+
+def _cached(fn, *args):
+    try:
+        return fn(*args)
+    except TypeError:  # an unhashable config field (a list for a tuple): build it uncached
+        return fn.__wrapped__(*args)
+
+
 class Evaluator:
     """Jit-compiled `vtjax.train.evaluate` per (protocol, episodes), shared by all seeds."""
 
     def __init__(self, loaded: LoadedRun):
         self.loaded = loaded
-        self.env = train.make_env(loaded.config, dr=None)
-        self.envs = {"same": self.env}
-        self._fns = {}
+        self._cfg = dataclasses.replace(loaded.config, seed=0)  # the seed only picks keys, which are arguments
+        self.env = self.env_of("same")
 
     def env_of(self, protocol: str):
-        if protocol not in self.envs:
-            self.envs[protocol] = self.env.with_dr(PROTOCOL_DR[protocol])
-        return self.envs[protocol]
+        return _cached(_protocol_env, self._cfg, protocol)
 
     def fn(self, protocol: str, episodes: int):
-        if (protocol, episodes) not in self._fns:
-            cfg = self.loaded.config
-            if protocol == "same" and episodes == cfg.eval_episodes:
-                fn = self.loaded.trainer.evaluate  # run.py's own evaluation program: a compilation cache hit
-            else:
-                env = self.env_of(protocol)
-                fn = jax.jit(lambda agent, key: train.evaluate(agent, env, key, episodes))
-            self._fns[protocol, episodes] = fn
-        return self._fns[protocol, episodes]
+        if protocol == "same" and episodes == self.loaded.config.eval_episodes:
+            return self.loaded.trainer.evaluate  # run.py's own evaluation program: a compilation cache hit
+        return _cached(_protocol_program, self._cfg, protocol, episodes)
 
     def __call__(self, protocol: str, agent, key, episodes: int) -> dict:
         return jax.device_get(self.fn(protocol, episodes)(agent, key))

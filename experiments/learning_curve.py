@@ -40,7 +40,8 @@ from runfolders import PROTOCOL_DR, PROTOCOL_FILE  # noqa: E402
 from vtjax import checkpoint as ckpt  # noqa: E402
 from vtjax.agents import drqv2, make_config  # noqa: E402
 from vtjax.agents.config import VARIANTS  # noqa: E402
-from vtjax.train import MULTI_SEED_LAYOUTS, TrainConfig, check_config, evaluate, make_multi_seed, make_train  # noqa: E402
+from vtjax.train import (MULTI_SEED_LAYOUTS, TrainConfig, check_config, evaluate, make_multi_seed,  # noqa: E402
+                         make_train, replay_slots)
 
 RESOLVED = "resolved_config"  # config.json's TrainConfig as a dict ("config" would mark a run.py folder)
 PROTOCOL_KEY = 10**9  # the protocol's episodes: fold_in(key(seed), PROTOCOL_KEY)
@@ -123,9 +124,13 @@ def main(argv=None) -> int:
                                                      RESOLVED: ckpt.config_to_dict(c)},
                                                     indent=2, default=str))
     trainer = make_train(cfg)
+    print(f"replay: {cfg.num_envs * replay_slots(cfg):,} transitions per seed (agent.replay_capacity "
+          f"{cfg.agent.replay_capacity:,} or what {cfg.steps:,} steps write, whichever is less)", flush=True)
     keys = [jax.random.key(s) for s in seeds]
     if len(seeds) == 1:
         ts, chunk = trainer.init(keys[0]), trainer.train_chunk
+        # Committed as run.py commits its state: the same lowered program, so a compilation cache hit.
+        ts = jax.device_put(ts, jax.tree.map(lambda x: x.sharding, ts))
         evaluate_all = lambda agents, ks: [trainer.evaluate(agents, ks[0])]  # noqa: E731
         agent_of = lambda agents, i: agents  # noqa: E731
     else:

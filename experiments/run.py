@@ -765,8 +765,11 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
     step = int(ts.step)
     state_gb = sum(x.nbytes for x in jax.tree.leaves(ts)) / 1e9
     replay_gb = sum(x.nbytes for x in jax.tree.leaves(getattr(ts, "buffer", ()))) / 1e9
-    _log(f"{position}train state {state_gb:.2f} GB (replay {replay_gb:.2f} GB), about what each checkpoint "
-         f"writes before compression")
+    buffer = getattr(ts, "buffer", None)
+    slots = f"{buffer.reward.size:,} transitions, " if buffer is not None else ""
+    _log(f"{position}train state {state_gb:.2f} GB (replay {slots}{replay_gb:.2f} GB: agent.replay_capacity "
+         f"{cfg.agent.replay_capacity:,} or what {cfg.steps:,} steps write, whichever is less), about what each "
+         f"checkpoint writes before compression")
     wall = lambda: wall0 + time.perf_counter() - t_start  # noqa: E731
 
     fns, compile_s, compile_wall = _compile_all({"train_chunk": (trainer.train_chunk, (ts,)),

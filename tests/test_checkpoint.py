@@ -315,3 +315,31 @@ def test_read_run_config_refuses_json_nested_too_deeply(tmp_path):
     (tmp_path / "config.json").write_text("[" * 100_000 + "]" * 100_000)
     with pytest.raises(ckpt.CheckpointError, match="RecursionError"):
         ckpt.read_run_config(tmp_path)
+
+
+def _replay_state(slots: int, steps: int = 6):
+    """A state whose buffer is a real replay ring of `slots` slots per env, after `steps` steps."""
+    from vtjax.agents import replay
+
+    spec = {"proprio": jax.ShapeDtypeStruct((2,), jnp.float32)}
+    buffer = replay.add_first(replay.init(spec, 1, num_envs=2, capacity=2 * slots),
+                              {"proprio": jnp.zeros((2, 2))})
+    for t in range(steps):
+        frame = {"proprio": jnp.full((2, 2), t + 1.0)}
+        buffer = replay.add(buffer, frame, jnp.full((2, 1), t), jnp.ones(2), jnp.array([t == 2, False]), frame)
+    return make_state().replace(buffer=buffer)
+
+
+def test_a_replay_of_another_size_is_resized_when_its_slots_fit(tmp_path):
+    # A resume that changed --steps sizes the replay anew (vtjax.train.replay_slots).
+    from vtjax.agents import replay
+
+    with ckpt.Checkpoints(tmp_path) as c:
+        c.save(1, _replay_state(10))  # written: 8 and 7 slots
+        for slots in (16, 9):
+            got, _ = c.restore(jax.eval_shape(lambda: _replay_state(slots)))
+            assert got.buffer.capacity_per_env == slots
+            assert_same(got.buffer, replay.resize(_replay_state(10).buffer, slots))
+            assert_same(got.agent, make_state().agent)
+        with pytest.raises(ckpt.CheckpointError, match="8 of them written.*has 8, which cannot hold them"):
+            c.restore(jax.eval_shape(lambda: _replay_state(8)))

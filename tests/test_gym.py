@@ -1,6 +1,6 @@
 """The Gymnasium adapters (vtjax.gym) and the PyTorch example on them.
 
-The quick tier's vector env is door, proprio, horizon 8, 4 envs: the same `jax.vmap(env.reset)`
+The quick tier's vector env is door, proprio, horizon 128, 4 envs: the same `jax.vmap(env.reset)`
 and `env.batch_step` programs as tests/envs (conftest's `compiled` and test_base's batch_step),
 so they come from the persistent compilation cache. Gymnasium's own env checker on the single
 env and the image-sensor vector env compile programs of their own: slow tier.
@@ -21,7 +21,7 @@ from gymnasium.vector import AutoresetMode  # noqa: E402
 from gymnasium.vector.utils import batch_space  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-N, H = 4, 8
+N, H = 4, 128  # tests/envs/conftest.py's HORIZON
 
 
 @pytest.fixture(scope="module")
@@ -151,14 +151,15 @@ def test_torch_example_runs(vec):
 def test_gymnasium_env_checker_on_the_single_env():
     from gymnasium.utils.env_checker import check_env
 
-    env = vgym.make("door", horizon=H, render_mode="rgb_array", render_size=16)
+    h = 8  # a program of its own: a short horizon
+    env = vgym.make("door", horizon=h, render_mode="rgb_array", render_size=16)
     check_env(env, skip_render_check=False)
     env.reset(seed=0)
     frame = env.render()
     assert frame.shape == (16, 16, 3) and frame.dtype == np.uint8
-    for t in range(1, H + 1):
+    for t in range(1, h + 1):
         _, reward, terminated, truncated, info = env.step(env.action_space.sample())
-        assert isinstance(reward, float) and not terminated and truncated == (t == H)
+        assert isinstance(reward, float) and not terminated and truncated == (t == h)
     with pytest.raises(RuntimeError, match="call reset"):
         env.step(env.action_space.sample())
 

@@ -12,13 +12,15 @@ and proprio, 25-step episodes, 4 parallel envs, MP-DrQv2 with a smaller network 
 hidden 128), lr 3e-4, batch 64, 400 seed frames, std linear(1.0 -> 0.2) over the run.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from vtjax.agents import make_config
-from vtjax.train import TrainConfig, chunks_needed, evaluate, make_multi_seed, make_train
+from vtjax.train import TrainConfig, chunks_needed, evaluate, make_multi_seed, make_train, replay_slots
 
 STEPS = 3000
 
@@ -81,6 +83,21 @@ def test_replay_holds_every_frame(trained):
     # Per env: the first reset frame, 750 step frames, and each of the 30 episode ends writes
     # one more slot (the final frame, then the next episode's first).
     np.testing.assert_array_equal(np.asarray(ts.buffer.written), [781] * 4)
+
+
+def test_the_replay_holds_what_the_run_writes_and_no_more():
+    # The slow test above: 750 iterations per env (15 chunks of 50), 30 episode ends, the first
+    # frame: 781 slots written, plus the scratch slot.
+    agent = make_config("mp_drqv2", num_train_steps=STEPS, replay_capacity=20_000)
+    cfg = TrainConfig(agent=agent, num_envs=4, horizon=25, chunk_steps=50)
+    assert replay_slots(cfg) == 782
+    # Steps past a chunk boundary run a whole chunk: 16 chunks, 800 iterations, 32 episode ends.
+    more = dataclasses.replace(agent, num_train_steps=STEPS + 1)
+    assert replay_slots(dataclasses.replace(cfg, agent=more)) == 1 + 800 + 32 + 1
+    # The capacity's share per env when that is less; never fewer slots than a stack and n-step need.
+    assert replay_slots(dataclasses.replace(cfg, agent=dataclasses.replace(agent, replay_capacity=2000))) == 500
+    tiny = make_config("mp_drqv2", num_train_steps=1)
+    assert replay_slots(TrainConfig(agent=tiny, num_envs=1, chunk_steps=1)) == tiny.frame_stack + tiny.nstep + 1
 
 
 @pytest.mark.slow

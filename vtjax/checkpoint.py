@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from vtjax.agents import replay
 from vtjax.agents.config import VARIANTS, AgentConfig
 
 CONFIG_FILE = "config.json"
@@ -264,14 +265,37 @@ class Checkpoints:
         """(state, meta) of `step` (default: the newest complete one), shaped like `template`.
 
         `template`: the state's structure with arrays or ShapeDtypeStructs as leaves, e.g.
-        ``jax.eval_shape(trainer.init, key)``; static fields (configs) come from it.
+        ``jax.eval_shape(trainer.init, key)``; static fields (configs) come from it. A saved
+        replay of another size than the template's (a resume that changed --steps) is resized
+        in place when its written slots fit, else CheckpointError.
         """
+        step = self._step(step)
+        saved, want = self._replay_slots(step), _replay_slots(template)
+        if saved is not None and want is not None and saved != want:
+            # The run's --steps changed, and with it the replay's size (vtjax.train.replay_slots).
+            state, meta = self.restore(template.replace(buffer=_with_slots(template.buffer, saved)), step)
+            written = int(np.max(state.buffer.written))
+            if written >= min(saved, want):
+                raise CheckpointError(
+                    f"checkpoint step {step} in {self.directory} has a replay of {saved} slots per env, {written} "
+                    f"of them written; this run's replay has {want}, which cannot hold them in place: resume with "
+                    f"--steps at least as large as the run was started with")
+            return state.replace(buffer=replay.resize(state.buffer, want)), meta
         agent_t, rest_t = _split(template)
         if agent_t is None:
             state, meta = self._restore_items(step, state=rest_t)
             return state["state"], meta
         items, meta = self._restore_items(step, agent=agent_t, state=rest_t)
         return items["state"].replace(agent=items["agent"]), meta
+
+    def _replay_slots(self, step: int) -> int | None:
+        """Slots per env of the replay saved at `step` (None if its state has no replay)."""
+        try:
+            tree = self._manager.item_metadata(step)["state"]
+            reward = getattr(tree, "tree", tree)["buffer"]["reward"]
+        except Exception:  # no replay in this state, or unreadable: restore() reports the latter
+            return None
+        return int(reward.shape[1]) if len(reward.shape) == 2 else None
 
     def restore_agent(self, template_agent, step: int | None = None) -> tuple[Any, dict]:
         """(agent, meta) of `step` without reading the replay and env states."""
@@ -302,6 +326,20 @@ class Checkpoints:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _replay_slots(template) -> int | None:
+    buffer = getattr(template, "buffer", None)
+    reward = getattr(buffer, "reward", None)
+    return int(reward.shape[1]) if reward is not None and len(reward.shape) == 2 else None
+
+
+def _with_slots(buffer, slots: int):
+    """`buffer`'s shapes (ShapeDtypeStructs) with `slots` slots per env."""
+    def shape(x):
+        return jax.ShapeDtypeStruct((x.shape[0], slots) + tuple(x.shape[2:]), x.dtype)
+    return buffer.replace(frames={k: shape(v) for k, v in buffer.frames.items()}, action=shape(buffer.action),
+                          reward=shape(buffer.reward), first=shape(buffer.first))
 
 
 def _wrap_keys(restored, template, impls: dict):

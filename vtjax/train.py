@@ -52,6 +52,17 @@ class TrainConfig:
         return self.agent.num_train_steps
 
 
+def replay_slots(cfg: TrainConfig) -> int:
+    """Slots per env of the run's replay: its share of agent.replay_capacity, but no more than
+    the run writes (whole chunks of steps, a second slot per finished episode, the first frame
+    and the scratch slot), so a short run does not reserve the paper's 600k-transition replay.
+    A ring that never wraps samples exactly as a larger one would."""
+    a, n = cfg.agent, cfg.num_envs
+    iterations = -(-cfg.steps // (n * cfg.chunk_steps)) * cfg.chunk_steps
+    written = 1 + iterations + -(-iterations // cfg.horizon)
+    return min(a.replay_capacity // n, max(written + 1, a.frame_stack + a.nstep + 1))
+
+
 def check_config(cfg: TrainConfig) -> None:
     """Raises ValueError for an inconsistent run; names the problem and the valid values."""
     if cfg.task not in vtjax.TASKS:
@@ -158,7 +169,7 @@ def _make_train(cfg: TrainConfig) -> Trainer:
         if drops_camera:  # the first observation is a training interaction's too
             k_drop, key = jax.random.split(key)
             frame = drop_camera(k_drop, frame)
-        buffer = replay.init(frame_spec, env.action_size, n, capacity=agent_cfg.replay_capacity,
+        buffer = replay.init(frame_spec, env.action_size, n, capacity=n * replay_slots(cfg),
                              frame_stack=agent_cfg.frame_stack, nstep=agent_cfg.nstep, discount=agent_cfg.discount)
         buffer = replay.add_first(buffer, frame)
         return TrainState(agent=agent, buffer=buffer, env_state=env_state,

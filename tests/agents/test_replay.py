@@ -238,3 +238,24 @@ def test_bytes_per_transition_counts_a_single_frame():
     buffer = jax.eval_shape(lambda: replay.init(spec, 7, num_envs=4, capacity=1000))
     per_slot = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(buffer)) - 4 * 4  # minus written[N]
     assert per_slot == 1000 * replay.bytes_per_transition(spec, 7)
+
+
+def test_a_resized_ring_samples_what_a_ring_of_that_size_does(jit_add):
+    # Two envs with different episode lengths, 9 steps: 12 and 11 slots written, so a 16-slot
+    # ring, a 13-slot one resized to 16 (grown) and a 24-slot one resized to 16 (shrunk) agree.
+    steps = [[(100 + t, t, t, t % 4 == 3, 90 + t), (200 + t, -t, 2 * t, t % 5 == 4, 190 + t)] for t in range(9)]
+
+    def ring(slots):
+        buffer = replay.init(SPEC, 1, num_envs=2, capacity=2 * slots, frame_stack=3, nstep=2, discount=GAMMA)
+        return run_steps(replay.add_first(buffer, frame([10, 20])), jit_add, steps)
+
+    want = ring(16)
+    assert np.asarray(want.written).tolist() == [12, 11]
+    for got in (replay.resize(ring(13), 16), replay.resize(ring(24), 16)):
+        assert got.capacity_per_env == 16
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_array_equal(np.asarray(replay.valid_starts(got)), np.asarray(replay.valid_starts(want)))
+        key = jax.random.key(3)
+        for a, b in zip(jax.tree.leaves(replay.sample(got, key, 64)), jax.tree.leaves(replay.sample(want, key, 64))):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -7,6 +7,9 @@ import pytest
 import vtjax
 
 BATCH = 4
+# The shared programs' horizon: long enough for the scripted episodes (test_scripted.py), so they
+# need no program of their own, and short enough to step through to an auto-reset in a loop.
+HORIZON = 128
 
 
 class Compiled:
@@ -37,13 +40,13 @@ def _compiled(task, **kwargs) -> Compiled:
 
 @pytest.fixture(scope="session", params=vtjax.TASKS)
 def compiled(request):
-    return _compiled(request.param, horizon=8)
+    return _compiled(request.param, horizon=HORIZON)
 
 
 @pytest.fixture(scope="session")
 def compiled_by_task():
-    """compiled_by_task(task, **make_kwargs) -> the session's Compiled (`compiled`'s own for horizon=8)."""
-    return _compiled
+    """compiled_by_task(task, **make_kwargs) -> the session's Compiled (`compiled`'s own by default)."""
+    return lambda task, **kwargs: _compiled(task, **{"horizon": HORIZON, **kwargs})
 
 
 def zeros_action(env, n=BATCH):

@@ -84,14 +84,14 @@ def test_step_is_finite_and_counts(compiled):
 
 
 def test_auto_reset_at_horizon_keeps_episode_metrics(compiled):
-    """horizon=8: the 8th step is done, the state is a fresh episode, metrics keep the return."""
+    """The horizon's last step is done, the state is a fresh episode, metrics keep the return."""
     env = compiled.env
     s = compiled.reset(compiled.keys(seed=4))
     rewards = []
-    for t in range(8):
+    for t in range(env.horizon):
         s = compiled.step(s, jnp.zeros((4, env.action_size)))
         rewards.append(np.asarray(s.reward))
-        assert bool(np.all(np.asarray(s.done))) == (t == 7)
+        assert bool(np.all(np.asarray(s.done))) == (t == env.horizon - 1)
     np.testing.assert_allclose(np.asarray(s.metrics["episode_return"]), np.sum(rewards, 0), rtol=1e-5)
     assert np.all(np.asarray(s.metrics["return"]) == 0)
     assert np.all(np.asarray(s.metrics["episodes"]) == 1)
@@ -102,15 +102,16 @@ def test_auto_reset_at_horizon_keeps_episode_metrics(compiled):
 
 
 def test_batch_step_equals_vmapped_step_across_a_reset(compiled_by_task):
-    """batch_step (lax.select auto-reset) against vmap(step) (lax.cond), over a horizon-8 reset.
+    """batch_step (lax.select auto-reset) against vmap(step) (lax.cond), across the horizon's reset.
 
-    The vmapped reset and step are the `compiled` fixture's own door programs (horizon 8, batch 4),
-    so only batch_step compiles.
+    The vmapped reset and step are the `compiled` fixture's own door programs (batch 4), so only
+    batch_step compiles.
     """
-    c = compiled_by_task("door", horizon=8)
+    c = compiled_by_task("door")
     env = c.env
+    h = env.horizon
     batch_step = jax.jit(env.batch_step)
-    actions = jax.random.uniform(jax.random.key(6), (9, 4, env.action_size), minval=-1, maxval=1)
+    actions = jax.random.uniform(jax.random.key(6), (h + 1, 4, env.action_size), minval=-1, maxval=1)
 
     def seen(s):  # what an agent sees, then the episode bookkeeping
         return (s.obs, s.info["final_obs"], s.reward, s.data.qpos, s.data.qvel), (s.done, s.info["step"],
@@ -125,7 +126,7 @@ def test_batch_step_equals_vmapped_step_across_a_reset(compiled_by_task):
     (a_obs, a_books), (b_obs, b_books) = (jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *t)
                                           for t in (a, b))
     done = a_books[0]
-    assert done[7].all() and not done[:7].any() and not done[8].any()
+    assert done[h - 1].all() and not done[:h - 1].any() and not done[h].any()
     # Same computation compiled differently (lax.cond vs select): what an agent sees agrees to
     # float32 round-off, the episode bookkeeping exactly.
     for x, y in zip(jax.tree_util.tree_leaves(a_obs), jax.tree_util.tree_leaves(b_obs)):
@@ -133,4 +134,4 @@ def test_batch_step_equals_vmapped_step_across_a_reset(compiled_by_task):
     for x, y in zip(jax.tree_util.tree_leaves(a_books), jax.tree_util.tree_leaves(b_books)):
         np.testing.assert_array_equal(x, y)
     # The final observation of the finished episode is kept for the replay.
-    assert not np.allclose(a_obs[1]["proprio"][7], a_obs[0]["proprio"][7])
+    assert not np.allclose(a_obs[1]["proprio"][h - 1], a_obs[0]["proprio"][h - 1])

@@ -47,6 +47,6 @@ def test_dr_dynamics_changes_friction_per_env_in_a_batch():
 
 
 def test_no_dr_means_no_model_fields(compiled_by_task):
-    c = compiled_by_task("tactile_reach", horizon=8)  # test_base's program: compiled once per session
+    c = compiled_by_task("tactile_reach")  # test_base's program: compiled once per session
     state = c.reset(c.keys())
     assert state.info["sys"] == {}

@@ -51,7 +51,7 @@ def test_site_jacobian_matches_mj_jac_site(reach_env):
 
 def _reset(compiled_by_task, seed):
     """One reset TactileReach state from test_base's batched reset program (the horizon does not enter reset)."""
-    c = compiled_by_task("tactile_reach", horizon=8)
+    c = compiled_by_task("tactile_reach")
     return jax.tree.map(lambda x: x[0], c.reset(c.keys(seed=seed)))
 
 

@@ -1,8 +1,9 @@
 """Stress: vmapped environments per task under random actions and DR dynamics (+ visual).
 
-The quick tier runs 32 envs for one 40-step episode, physics only; `pytest --full` runs 256
-envs for one full 500-step episode (128k control steps per task, about 7 minutes each on 2
-cores). The full stress of the reliability issue (1,024 envs, several 500-step episodes, both
+The quick tier runs TactileReach, 32 envs for one 40-step episode, physics only (Door and
+TactileLift, a compile of 1.5-2 minutes each, in `--full`; their DR draws and physics are in
+test_dr.py, test_base.py and test_scripted.py). `pytest --full` runs all three tasks, 256 envs
+for one full 500-step episode (128k control steps per task, about 7 minutes each on 2 cores). The full stress of the reliability issue (1,024 envs, several 500-step episodes, both
 images checked every step, DR dynamics and visual together) runs on an accelerator:
 
     VTJAX_STRESS_ENVS=1024 VTJAX_STRESS_HORIZON=500 VTJAX_STRESS_EPISODES=3 \
@@ -30,7 +31,8 @@ EPISODES = int(os.environ.get("VTJAX_STRESS_EPISODES", "1"))
 IMAGES = os.environ.get("VTJAX_STRESS_IMAGES", "0") == "1"
 
 
-@pytest.mark.parametrize("task", vtjax.TASKS)
+@pytest.mark.parametrize("task", [t if t == "tactile_reach" else pytest.param(t, marks=pytest.mark.slow)
+                                  for t in vtjax.TASKS])
 def test_random_actions_under_dr_dynamics_stay_finite_and_above_table(task):
     if IMAGES:
         env = vtjax.make(task, sensors=("camera", "tactile", "proprio"), dr=("dynamics", "visual"), horizon=HORIZON)

@@ -115,7 +115,7 @@ def test_door_shaped_reward(door):
 
 def test_door_latch_holds_until_handle_turns(door, compiled_by_task):
     """A steady push on the panel: the shut door stays shut; with the handle turned it opens."""
-    c = compiled_by_task("door", horizon=8)  # test_base's reset and physics_step programs
+    c = compiled_by_task("door")  # test_base's reset and physics_step programs
     state = jax.tree.map(lambda x: x[0], c.reset(c.keys()))
     hinge_dof = int(door.mj_model.jnt_dofadr[mujoco.mj_name2id(door.mj_model, mujoco.mjtObj.mjOBJ_JOINT, "hinge")])
     latch_dof = int(door.mj_model.jnt_dofadr[mujoco.mj_name2id(door.mj_model, mujoco.mjtObj.mjOBJ_JOINT, "latch")])

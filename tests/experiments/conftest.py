@@ -1,8 +1,10 @@
 """Shared fixtures of the experiments tests: one tiny finished run of two seeds, and its
 evaluation under every protocol with one GIF (compilation dominates: built once per session).
 
-The run uses test_run.py's TINY settings (16 px, 10-step episodes, 40 agent steps), so both
-share their compiled programs through the persistent compilation cache.
+TINY (16 px, 10-step episodes, 40 agent steps) is every tiny run's settings (test_run.py's and
+test_learning_curve.py's too), so they share compiled programs. Its replay (40 transitions) is
+below what 40 or 60 steps write, so a resume with more --steps keeps the replay's size, and
+with it the train program.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 EXPERIMENTS = ROOT / "experiments"
 TINY = ["--image-size", "16", "--horizon", "10", "--chunk-steps", "20", "--steps", "40", "--eval-every", "20",
         "--eval-episodes", "2", "--keep-checkpoints", "2", "--videos", "0",
-        "--set", "batch_size=8", "--set", "num_seed_frames=20", "--set", "replay_capacity=200"]
+        "--set", "batch_size=8", "--set", "num_seed_frames=20", "--set", "replay_capacity=40"]
 EVAL_TINY = ["--episodes", "2", "--best-episodes", "2"]
 
 

@@ -21,9 +21,10 @@ from vtjax.train import make_train
 
 from .conftest import ROOT, assert_usage_error, call, load_script
 
+# run.py's tiny settings (conftest.TINY) less its run options: the same TrainConfig, hence programs.
 TINY = ["--image-size", "16", "--horizon", "10", "--chunk-steps", "20", "--steps", "40", "--eval-every", "20",
         "--eval-episodes", "2", "--num-envs", "1", "--set", "batch_size=8", "--set", "num_seed_frames=20",
-        "--set", "replay_capacity=200"]
+        "--set", "replay_capacity=40"]
 SESSION_3_FOLDER = ROOT / "experiments" / "results" / "tactile_reach" / "mp_drqv2"  # no resolved config, no policy
 
 # Failed orbax restores in earlier modules (corrupted-checkpoint tests) leave coroutines that are
@@ -54,7 +55,7 @@ def test_a_run_writes_its_curve_evaluations_and_policy(curve_run):
     assert names == ["config.json", "eval.json", "metrics.csv", "policy.npz"]  # no protocol: --protocol-episodes 0
     record = json.loads((curve_run / "config.json").read_text())
     cfg = ckpt.config_from_dict(record["resolved_config"])
-    assert (cfg.image_size, cfg.horizon, cfg.agent.batch_size, cfg.agent.replay_capacity) == (16, 10, 8, 200)
+    assert (cfg.image_size, cfg.horizon, cfg.agent.batch_size, cfg.agent.replay_capacity) == (16, 10, 8, 40)
     with (curve_run / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert [int(r["step"]) for r in rows] == [20, 40]

@@ -407,7 +407,8 @@ def test_nan_in_real_parameters_stops_the_run(reference, shared_trainer, monkeyp
 def test_a_replay_that_does_not_fit_is_refused_before_anything_is_built(capsys, tmp_path):
     out = tmp_path / "r"
     t0 = time.perf_counter()
-    rc, err = call([*REAL, "--set", "replay_capacity=2000000000", "--out", str(out)], capsys)
+    # Steps enough to fill it: the replay holds no more than a run's steps write.
+    rc, err = call([*REAL, "--steps", "2000000000", "--set", "replay_capacity=2000000000", "--out", str(out)], capsys)
     assert rc == 2, err
     (line,) = [x for x in err.splitlines() if x.strip()]
     assert line.startswith("run.py: error: the replay does not fit in memory: it needs ")

@@ -24,6 +24,8 @@ from PIL import Image
 from vtjax import checkpoint as ckpt
 from vtjax.agents.config import VARIANTS
 
+from .conftest import TINY
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "experiments" / "run.py"
 
@@ -39,10 +41,6 @@ def _load_cli():
 run = _load_cli()
 # A failed restore leaves orbax coroutines that are collected later, in whichever test runs then.
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
-
-TINY = ["--image-size", "16", "--horizon", "10", "--chunk-steps", "20", "--steps", "40", "--eval-every", "20",
-        "--eval-episodes", "2", "--keep-checkpoints", "2", "--videos", "0",
-        "--set", "batch_size=8", "--set", "num_seed_frames=20", "--set", "replay_capacity=200"]
 
 
 def resolve(*argv, base=None):

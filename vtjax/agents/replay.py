@@ -87,6 +87,22 @@ def init(
     )
 
 
+def resize(buffer: ReplayBuffer, capacity_per_env: int) -> ReplayBuffer:
+    """The ring with `capacity_per_env` slots per env, unwritten slots added or dropped at the end.
+
+    Only for a ring that has not wrapped and whose written slots (and the scratch slot) fit the
+    new size, i.e. ``max(written) < min(old, new)``: every slot keeps its position, so validity
+    and sampling are unchanged. The caller checks that (`written` is data, not a shape).
+    """
+    def fit(x):
+        have = x.shape[1]
+        if capacity_per_env <= have:
+            return x[:, :capacity_per_env]
+        return jnp.pad(x, [(0, 0), (0, capacity_per_env - have)] + [(0, 0)] * (x.ndim - 2))
+    return buffer.replace(frames={k: fit(v) for k, v in buffer.frames.items()}, action=fit(buffer.action),
+                          reward=fit(buffer.reward), first=fit(buffer.first))
+
+
 def bytes_per_transition(obs_spec: dict, action_size: int) -> int:
     """Bytes of one slot (one transition): frame fields + action + reward + first flag."""
     frame = sum(math.prod(s.shape) * np.dtype(s.dtype).itemsize for s in obs_spec.values())
