@@ -27,10 +27,8 @@ import argparse
 import csv
 import dataclasses
 import datetime
-import functools
 import io
 import json
-import os
 import pathlib
 import sys
 import time
@@ -46,6 +44,7 @@ import numpy as np  # noqa: E402
 from vtjax import checkpoint as ckpt  # noqa: E402
 from vtjax import train  # noqa: E402
 
+from cli import Parser, UsageError, count, enable_compilation_cache, write_atomic  # noqa: E402
 from runfolders import EVALUATION_FILE, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, VIDEO_DIR  # noqa: E402
 
 PROG = "evaluate.py"
@@ -55,47 +54,26 @@ CSV_COLUMNS = ("protocol", "seed", "step", "episodes", "return_mean", "return_st
                "returns")
 
 
-class UsageError(Exception):
-    """Bad input: printed as one line, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
-
-
-def _count(minimum: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}")
-        return value
-    return parse
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run_dir", type=pathlib.Path, metavar="RUN_DIR", help="a run folder written by experiments/run.py")
     p.add_argument("--protocol", default="all", metavar="PROTOCOL",
                    help=f"one of {', '.join(PROTOCOL_CHOICES)}: the best seed's evaluation environment(s) "
                         "(default: all)")
-    p.add_argument("--episodes", type=_count(1), default=5,
+    p.add_argument("--episodes", type=count(1), default=5,
                    help="episodes per seed for the all-seeds row and the choice of the best seed (default: 5)")
-    p.add_argument("--best-episodes", type=_count(1), default=10,
+    p.add_argument("--best-episodes", type=count(1), default=10,
                    help="episodes of the best seed under each protocol (default: 10)")
-    p.add_argument("--seed", type=_count(0), default=0, help="PRNG seed of the evaluation episodes (default: 0)")
+    p.add_argument("--seed", type=count(0), default=0, help="PRNG seed of the evaluation episodes (default: 0)")
     p.add_argument("--out", type=pathlib.Path,
                    help=f"evaluation JSON path; the CSV goes beside it (default: RUN_DIR/{EVALUATION_FILE})")
-    p.add_argument("--videos", type=_count(0), default=0,
+    p.add_argument("--videos", type=count(0), default=0,
                    help=f"GIFs of this many of the best seed's evaluation episodes in RUN_DIR/{VIDEO_DIR}/, at most "
                         "--best-episodes (default: 0)")
     p.add_argument("--video-protocol", metavar="PROTOCOL",
                    help=f"protocol of the video episodes, one of {', '.join(PROTOCOLS)} (default: same if "
                         "evaluated, else the first protocol evaluated)")
-    p.add_argument("--video-size", type=_count(16),
+    p.add_argument("--video-size", type=count(16),
                    help="camera render side in pixels for the videos (default: the run's image size, the agent's "
                         "own view)")
     return p
@@ -180,42 +158,20 @@ def _summary(result: dict) -> dict:
             "per_episode": {k: np.asarray(v, np.float64).tolist() for k, v in result.items()}}
 
 
-@functools.lru_cache(maxsize=8)
-def _protocol_env(cfg: train.TrainConfig, protocol: str):
-    env = train.make_env(cfg, dr=None)
-    return env if protocol == "same" else env.with_dr(PROTOCOL_DR[protocol])
-
-
-@functools.lru_cache(maxsize=16)
-def _protocol_program(cfg: train.TrainConfig, protocol: str, episodes: int):
-    """One jitted evaluation per (config, protocol, episodes) and process: a fresh trace of the
-    same program lowers to other function names and misses the persistent compilation cache."""
-    env = _protocol_env(cfg, protocol)
-    return jax.jit(lambda agent, key: train.evaluate(agent, env, key, episodes))
-
-
-def _cached(fn, *args):
-    try:
-        return fn(*args)
-    except TypeError:  # an unhashable config field (a list for a tuple): build it uncached
-        return fn.__wrapped__(*args)
-
-
 class Evaluator:
     """Jit-compiled `vtjax.train.evaluate` per (protocol, episodes), shared by all seeds."""
 
     def __init__(self, loaded: LoadedRun):
         self.loaded = loaded
-        self._cfg = dataclasses.replace(loaded.config, seed=0)  # the seed only picks keys, which are arguments
         self.env = self.env_of("same")
 
     def env_of(self, protocol: str):
-        return _cached(_protocol_env, self._cfg, protocol)
+        return train.eval_env(self.loaded.config, PROTOCOL_DR[protocol])
 
     def fn(self, protocol: str, episodes: int):
         if protocol == "same" and episodes == self.loaded.config.eval_episodes:
             return self.loaded.trainer.evaluate  # run.py's own evaluation program: a compilation cache hit
-        return _cached(_protocol_program, self._cfg, protocol, episodes)
+        return train.evaluation(self.loaded.config, PROTOCOL_DR[protocol], episodes)
 
     def __call__(self, protocol: str, agent, key, episodes: int) -> dict:
         return jax.device_get(self.fn(protocol, episodes)(agent, key))
@@ -312,20 +268,14 @@ def format_table(record: dict) -> str:
     return "\n".join(lines)
 
 
-def _write_atomic(path: pathlib.Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def write_outputs(record: dict, out: pathlib.Path) -> pathlib.Path:
     csv_path = out.with_name(CSV_FILE) if out.name == EVALUATION_FILE else out.with_suffix(".csv")
     buf = io.StringIO()
     writer = csv.DictWriter(buf, CSV_COLUMNS)
     writer.writeheader()
     writer.writerows(csv_rows(record))
-    _write_atomic(out, json.dumps(record, indent=2, allow_nan=False) + "\n")
-    _write_atomic(csv_path, buf.getvalue())
+    write_atomic(out, json.dumps(record, indent=2, allow_nan=False) + "\n")
+    write_atomic(csv_path, buf.getvalue())
     return csv_path
 
 
@@ -396,15 +346,9 @@ def _run(argv) -> int:
     return 0
 
 
-def _enable_compilation_cache() -> None:
-    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "vtjax" / "jax"))
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
-
 def main(argv: list[str] | None = None) -> int:
     """The command line; returns the exit status (0 done, 2 bad input, 130 interrupted)."""
-    _enable_compilation_cache()
+    enable_compilation_cache()
     try:
         return _run(argv)
     except UsageError as e:

@@ -35,12 +35,12 @@ import vtjax  # noqa: E402,F401  (CPU XLA flags before jax starts)
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-import run as run_cli  # noqa: E402  (its --set parser)
+from cli import UsageError, parse_set, write_atomic  # noqa: E402
 from runfolders import PROTOCOL_DR, PROTOCOL_FILE  # noqa: E402
 from vtjax import checkpoint as ckpt  # noqa: E402
 from vtjax.agents import drqv2, make_config  # noqa: E402
 from vtjax.agents.config import VARIANTS  # noqa: E402
-from vtjax.train import (MULTI_SEED_LAYOUTS, TrainConfig, check_config, evaluate, make_multi_seed,  # noqa: E402
+from vtjax.train import (MULTI_SEED_LAYOUTS, TrainConfig, check_config, evaluation, make_multi_seed,  # noqa: E402
                          make_train, replay_slots)
 
 RESOLVED = "resolved_config"  # config.json's TrainConfig as a dict ("config" would mark a run.py folder)
@@ -99,14 +99,14 @@ def main(argv=None) -> int:
     if args.seeds > 1 and "{seed}" not in str(args.out):
         p.error(f"--seeds {args.seeds} writes one folder per seed: --out must contain '{{seed}}', got {args.out}")
     try:
-        overrides = run_cli._parse_set(args.set)
+        overrides = parse_set(args.set)
         agent = ckpt.agent_from_dict(overrides["agent"], base=make_config(args.agent, num_train_steps=args.steps))
         cfg = TrainConfig(task=args.task, sensors=tuple(args.sensors.split(",")), agent=agent,
                           **{"num_envs": args.num_envs, "chunk_steps": args.chunk_steps, "eval_every": args.eval_every,
                              "eval_episodes": args.eval_episodes, "seed": args.seed, "image_size": args.image_size,
                              "horizon": args.horizon, **overrides["train"]})
         check_config(cfg)
-    except (run_cli.UsageError, ValueError) as e:
+    except (UsageError, ValueError) as e:
         p.error(str(e))
     seeds = list(range(cfg.seed, cfg.seed + args.seeds))
     outs = [pathlib.Path(str(args.out).replace("{seed}", str(s))) for s in seeds]
@@ -227,9 +227,7 @@ def protocol_of(p: argparse.ArgumentParser, run_dir: pathlib.Path, episodes: int
 
 
 def _write_protocol(run_dir: pathlib.Path, protocol: dict) -> None:
-    tmp = run_dir / (PROTOCOL_FILE + ".tmp")
-    tmp.write_text(json.dumps(protocol, indent=1))
-    tmp.replace(run_dir / PROTOCOL_FILE)
+    write_atomic(run_dir / PROTOCOL_FILE, json.dumps(protocol, indent=1))
     print("protocol: " + ", ".join(f"{k} {v['mean']:.1f} +- {v['std']:.1f}" for k, v in protocol.items()
                                    if isinstance(v, dict)), flush=True)
 
@@ -239,9 +237,7 @@ def evaluate_protocols(trainer, agent, key, episodes: int) -> dict:
     out = {}
     for name, dr in PROTOCOL_DR.items():
         t0 = time.perf_counter()
-        env = trainer.env.with_dr(dr)
-        run = jax.jit(lambda a, k, env=env: evaluate(a, env, k, episodes))
-        r = jax.device_get(run(agent, key))
+        r = jax.device_get(evaluation(trainer.config, dr, episodes)(agent, key))
         out[name] = {"mean": float(np.mean(r["return"])), "std": float(np.std(r["return"])),
                      "success_rate": float(np.mean(r["success"])), "contacts_mean": float(np.mean(r["contacts"])),
                      "episodes": episodes, **{k: np.asarray(v).tolist() for k, v in r.items()}}

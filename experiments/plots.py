@@ -39,23 +39,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from runfolders import PROTOCOL_LABELS, PROTOCOLS, TASK_LABELS, Run, find_runs, merge_seeds  # noqa: E402
+from cli import Parser, UsageError  # noqa: E402
+from runfolders import PAPER, PROTOCOL_LABELS, PROTOCOLS, TASK_LABELS, Run, find_runs, merge_seeds  # noqa: E402
 
 PROG = "plots.py"
 BANDS = ("minmax", "std")
 
 
-class UsageError(Exception):
-    """Bad input: printed as one line, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("paths", nargs="+", type=pathlib.Path, metavar="PATH", help="run folders or folders holding them")
     p.add_argument("--out", type=pathlib.Path,
                    help="folder for the PNGs, created if missing (default: PATH if one is given, else .)")
@@ -66,8 +58,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _paper_training(run: Run):
-    from table1 import PAPER
-
     return PAPER.get((run.task, "training", run.column)) if run.column else None
 
 

@@ -17,7 +17,6 @@ the time is compilation (cached in ~/.cache/vtjax/jax for the next run).
 from __future__ import annotations
 
 import argparse
-import os
 import pathlib
 import sys
 import tempfile
@@ -34,6 +33,8 @@ from PIL import Image  # noqa: E402
 from vtjax.agents import make_config  # noqa: E402
 from vtjax.envs.scripted import scripted_policy  # noqa: E402
 from vtjax.train import TrainConfig, chunks_needed, make_train  # noqa: E402
+
+from cli import enable_compilation_cache  # noqa: E402
 
 
 def save_png(path: pathlib.Path, image: np.ndarray, scale: int = 4) -> None:
@@ -52,8 +53,7 @@ def main(argv=None) -> int:
         p.error(f"--steps must be a positive integer, got {args.steps}")
     out = args.out or pathlib.Path(tempfile.mkdtemp(prefix="vtjax-quickstart-"))
     out.mkdir(parents=True, exist_ok=True)
-    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "vtjax" / "jax"))
-    jax.config.update("jax_compilation_cache_dir", cache)
+    enable_compilation_cache()
     t0 = time.perf_counter()
 
     # 1. An environment: pure reset/step functions over an explicit state.

@@ -58,6 +58,8 @@ from vtjax.agents import replay as replay_lib  # noqa: E402
 from vtjax.agents.config import SENSORS, TRAIN_DR, VARIANTS, AgentConfig  # noqa: E402
 from vtjax.train import TrainConfig, check_config, episode_keys, make_train  # noqa: E402
 
+from cli import (AGENT_TYPES, TRAIN_SETTABLE, TRAIN_TYPES, Parser, UsageError, count,  # noqa: E402
+                 enable_compilation_cache, parse_set, write_json)
 from runfolders import VIDEO_DIR  # noqa: E402
 
 PROG = "run.py"
@@ -82,9 +84,6 @@ PRESETS: dict[str, dict] = {
     },
 }
 _DEFAULT = TrainConfig()
-_TRAIN_TYPES = ckpt.field_types(TrainConfig)
-_AGENT_TYPES = ckpt.field_types(AgentConfig)
-_TRAIN_SETTABLE = tuple(k for k in _TRAIN_TYPES if k != "agent")
 _RESUMABLE = ("num_train_steps",)  # config fields a resume may change
 
 
@@ -93,31 +92,7 @@ def _log(message: str) -> None:
     tqdm.write(message, file=sys.stderr)
 
 
-class UsageError(Exception):
-    """Bad input: printed as one line, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
-
-
-def _int_at_least(text: str, minimum: int, what: str) -> int:
-    try:
-        value = ckpt.coerce(text, int, "value")
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-    if value < minimum:
-        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    return _int_at_least(text, 1, "a positive integer")
-
-
-def _non_negative_int(text: str) -> int:
-    return _int_at_least(text, 0, "a non-negative integer")
+_positive_int, _non_negative_int = count(1), count(0)
 
 
 def _sensors(text: str) -> tuple[str, ...]:
@@ -152,7 +127,7 @@ def _seeds(text: str) -> tuple[int, ...]:
 
 def build_parser() -> argparse.ArgumentParser:
     d, a = _DEFAULT, _DEFAULT.agent
-    p = _Parser(
+    p = Parser(
         prog=PROG,
         description="Train a DrQ-v2-family agent on a vtjax task (defaults: the paper's main run).\n"
                     "Settings apply in this order, later ones winning: the preset, --config, the flags\n"
@@ -261,43 +236,18 @@ def _split_fields(data: dict, where: str) -> dict:
             if not isinstance(value, dict):
                 raise UsageError(f"{where}: \"agent\" must be an object of AgentConfig fields, got {value!r}")
             for k, v in value.items():
-                if k not in _AGENT_TYPES:
-                    raise UsageError(f"{where}: unknown agent field {k!r}; valid: {', '.join(_AGENT_TYPES)}")
+                if k not in AGENT_TYPES:
+                    raise UsageError(f"{where}: unknown agent field {k!r}; valid: {', '.join(AGENT_TYPES)}")
                 agent[k] = v
         elif key == "steps":
             agent["num_train_steps"] = value
-        elif key in _TRAIN_TYPES:
+        elif key in TRAIN_TYPES:
             train[key] = value
-        elif key in _AGENT_TYPES:
+        elif key in AGENT_TYPES:
             agent[key] = value
         else:
-            raise UsageError(f"{where}: unknown field {key!r}; valid: {', '.join(_TRAIN_SETTABLE)}, "
-                             f"and agent fields {', '.join(_AGENT_TYPES)}")
-    return {"train": train, "agent": agent}
-
-
-def _parse_set(items: list[str]) -> dict:
-    train, agent = {}, {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise UsageError(f"--set {item!r}: expected KEY=VALUE")
-        name = key[len("agent."):] if key.startswith("agent.") else key
-        if name == "variant":
-            raise UsageError("--set variant=...: pick a variant with --agent (it sets all the variant's fields)")
-        if name in _AGENT_TYPES:
-            types_, target = _AGENT_TYPES, agent
-        elif name in _TRAIN_SETTABLE and not key.startswith("agent."):
-            types_, target = _TRAIN_TYPES, train
-        else:
-            raise UsageError(f"--set {item!r}: unknown key {key!r}; valid keys: agent fields "
-                             f"{', '.join(f for f in _AGENT_TYPES if f != 'variant')}; train fields "
-                             f"{', '.join(_TRAIN_SETTABLE)}")
-        try:
-            target[name] = ckpt.coerce(value.strip(), types_[name], f"--set {key}")
-        except ValueError as e:
-            raise UsageError(str(e)) from None
+            raise UsageError(f"{where}: unknown field {key!r}; valid: {', '.join(TRAIN_SETTABLE)}, "
+                             f"and agent fields {', '.join(AGENT_TYPES)}")
     return {"train": train, "agent": agent}
 
 
@@ -328,7 +278,7 @@ def resolve_config(args, base: dict | None = None) -> TrainConfig:
     if args.config is not None:
         layers.append((f"--config {args.config}", _read_config_file(args.config)))
     layers.append(("flags", _flag_fields(args)))
-    layers.append(("--set", _parse_set(args.set)))
+    layers.append(("--set", parse_set(args.set)))
 
     variant = _DEFAULT.agent.variant
     for _, layer in layers:
@@ -343,7 +293,7 @@ def resolve_config(args, base: dict | None = None) -> TrainConfig:
         try:
             fields = {k: v for k, v in layer["agent"].items() if k != "variant"}
             agent = ckpt.agent_from_dict(fields, base=agent)
-            train.update({k: ckpt.coerce(v, _TRAIN_TYPES[k], k) for k, v in layer["train"].items()})
+            train.update({k: ckpt.coerce(v, TRAIN_TYPES[k], k) for k, v in layer["train"].items()})
         except ValueError as e:
             raise UsageError(f"{where}: {e}") from None
     try:
@@ -369,7 +319,7 @@ def check_ranges(cfg: TrainConfig) -> None:
         if not ok:
             raise UsageError(message)
 
-    for types_, obj, prefix in ((_TRAIN_TYPES, cfg, ""), (_AGENT_TYPES, a, "agent.")):
+    for types_, obj, prefix in ((TRAIN_TYPES, cfg, ""), (AGENT_TYPES, a, "agent.")):
         for name, tp in types_.items():
             value = getattr(obj, name)
             if tp is int:
@@ -419,13 +369,6 @@ def _git() -> dict | None:
     if rev.returncode:
         return None
     return {"commit": rev.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
-
-
-def _write_json(path: pathlib.Path, data) -> None:
-    """Atomic: a reader sees the old file or the new one, never half of one."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
-    os.replace(tmp, path)
 
 
 def _clean(value):
@@ -866,7 +809,7 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
     final = {"step": step, "seed": cfg.seed, "episodes": len(np.asarray(last_result["return"])),
              **{k.removeprefix("eval_"): v for k, v in _eval_summary(last_result).items()},
              "per_episode": {k: np.asarray(v).tolist() for k, v in last_result.items()}}
-    _write_json(run_dir / EVAL_FILE, final)
+    write_json(run_dir / EVAL_FILE, final)
     if opts.videos:
         # After eval.json: a video that cannot be made (a missing Pillow, a full disk) costs the
         # GIFs and a warning, not the trained run's results.
@@ -877,7 +820,7 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
             final["videos_error"] = f"{type(e).__name__}: {(str(e).splitlines() or [''])[0]}"
             _log(f"{position}warning: no videos of the final evaluation ({final['videos_error']}); eval.json and the "
                  "checkpoints are complete")
-        _write_json(run_dir / EVAL_FILE, final)
+        write_json(run_dir / EVAL_FILE, final)
     return final
 
 
@@ -1166,7 +1109,7 @@ def _run(argv, stop: StopFlag | None = None) -> int:
         if not top_written:
             out.mkdir(parents=True, exist_ok=True)
             rec = _config_record(cfg, seeds, opts, preset, tb) if record is None else updated(record)
-            _write_json(out / ckpt.CONFIG_FILE, rec)
+            write_json(out / ckpt.CONFIG_FILE, rec)
             top_written = True
             avail = f"{_gb(mem['available'])} available" if mem["available"] is not None else mem["source"]
             _log(f"run folder {out} ({cfg.task}, {cfg.agent.variant}, sensors {','.join(cfg.sensors)}, "
@@ -1195,7 +1138,7 @@ def _run(argv, stop: StopFlag | None = None) -> int:
                         rec = updated(json.loads(seed_file.read_text()))
                     else:
                         rec = _config_record(seed_cfg, (seed,), opts, preset, tb)
-                    _write_json(seed_file, rec)
+                    write_json(seed_file, rec)
 
             try:
                 finals[seed] = train_run(trainer, seed_cfg, run_dir, opts, resume=resume_this, position=position,
@@ -1208,7 +1151,7 @@ def _run(argv, stop: StopFlag | None = None) -> int:
         raise
     if len(seeds) > 1:
         returns = [f["return_mean"] for f in finals.values()]
-        _write_json(out / EVAL_FILE, {
+        write_json(out / EVAL_FILE, {
             "step": max(f["step"] for f in finals.values()), "seeds": list(seeds),
             "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
             "success_rate": float(np.mean([f["success_rate"] for f in finals.values()])),
@@ -1218,12 +1161,6 @@ def _run(argv, stop: StopFlag | None = None) -> int:
         _log(f"seed {seed}: final eval at step {f['step']}: return {f['return_mean']:.2f} ± {f['return_std']:.2f}, "
                    f"success {f['success_rate']:.2f}")
     return EXIT_OK
-
-
-def _enable_compilation_cache() -> None:
-    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "vtjax" / "jax"))
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 class _QuietOrbaxFailures:
@@ -1261,7 +1198,7 @@ def _one_line(text: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     """The command line; returns the exit status: 0 done, 2 bad input, 3 non-finite values,
     130 after SIGINT, 143 after SIGTERM (see --help)."""
-    _enable_compilation_cache()
+    enable_compilation_cache()
     stop = StopFlag()
     old_handlers = stop.install()
     try:

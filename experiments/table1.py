@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import os
 import pathlib
 import shlex
 import subprocess
@@ -38,65 +37,14 @@ import sys
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from runfolders import (COLUMN_BY_KEY, COLUMNS, EVALUATION_FILE, PROTOCOL_LABELS, TASK_LABELS, Run,  # noqa: E402
+from cli import Parser, UsageError, count, write_atomic  # noqa: E402
+from runfolders import (COLUMN_BY_KEY, COLUMNS, EVALUATION_FILE, PAPER, PROTOCOL_LABELS, TASK_LABELS, Run,  # noqa: E402
                         find_runs)
 
 PROG = "table1.py"
 TASKS = ("tactile_reach", "door", "tactile_lift")
 ROWS = ("training", "same", "dr_dynamics", "dr_visual")
 DASH = "—"
-
-# The paper's Table I (seed/visuotactile-rl.txt): mean ± std of the evaluation return, columns
-# in COLUMNS order, "-" where the paper reports none. "training": 5 seeds x 5 episodes after
-# 500,000 steps; the others: the best seed x 10 episodes.
-_PAPER_TEXT = {
-    "tactile_reach": {
-        "training": "107±9 | - | 59±14 | 160±79 | - | 53±11 | 109±4 | 236±126 | 109±3 | 67±10 | 115±45 | 74±45",
-        "same": "110±19 | - | 57±25 | 361±8 | - | 75±13 | 119±62 | 351±20 | 162±103 | 100±34 | - | 87±99",
-        "dr_visual": "45±37 | - | 53±23 | 58±75 | - | 52±22 | 44±37 | 91±134 | 43±33 | 102±79 | - | -",
-    },
-    "door": {
-        "training": "340±51 | 339±26 | 152±80 | 369±3 | 268±127 | 123±45 | 272±152 | 277±127 | 227±155 | 245±157 | "
-                    "27±24 | 210±140",
-        "same": "370±7 | 328±106 | 54±45 | 372±1 | 358±3 | 26±11 | 372±1 | 369±4 | 260±139 | 366±14 | - | 369±1",
-        "dr_dynamics": "279±126 | 240±131 | 37±50 | 350±21 | 317±97 | 25±15 | 309±116 | 218±159 | 277±110 | "
-                       "292±131 | - | 273±151",
-        "dr_visual": "88±141 | 78±143 | 111±142 | 82±148 | 16±39 | 168±150 | 48±104 | 110±20 | 108±29 | 363±24 | - | "
-                     "366±2",
-    },
-    "tactile_lift": {
-        "training": "146±38 | - | - | 167±72 | 190±46 | 49±9 | - | 194±70 | 167±54 | 68±35 | 40±10 | 44±10",
-        "same": "328±54 | - | - | 315±103 | 251±125 | 36±15 | - | 305±92 | 235±131 | 136±154 | - | 51±47",
-        "dr_dynamics": "235±119 | - | - | 242±124 | 257±103 | 40±13 | - | 246±89 | 242±124 | 98±96 | - | 74±107",
-        "dr_visual": "51±67 | - | - | 47±84 | 68±111 | 61±30 | - | 40±31 | 51±108 | 86±110 | - | 57±106",
-    },
-}
-
-
-def _parse_paper() -> dict:
-    out = {}
-    for task, rows in _PAPER_TEXT.items():
-        for row, text in rows.items():
-            cells = [c.strip() for c in text.split("|")]
-            assert len(cells) == len(COLUMNS), (task, row, len(cells))
-            for col, cell in zip(COLUMNS, cells):
-                if cell != "-":
-                    mean, std = cell.split("±")
-                    out[task, row, col.key] = (float(mean), float(std))
-    return out
-
-
-PAPER = _parse_paper()  # {(task, row, column key): (mean, std)}
-
-
-class UsageError(Exception):
-    """Bad input: printed as one line, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
-
 
 def _choices(valid, what):
     def parse(text: str) -> tuple[str, ...]:
@@ -108,18 +56,8 @@ def _choices(valid, what):
     return parse
 
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("root", type=pathlib.Path, metavar="ROOT", help="folder holding run folders (searched recursively)")
     p.add_argument("--out", type=pathlib.Path,
                    help="output prefix: writes PREFIX.md, PREFIX.csv (the table) and PREFIX_long.csv (one numeric row "
@@ -133,11 +71,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train the requested cells that have no run, and evaluate those without evaluation.json "
                         "(default: collect only)")
     p.add_argument("--dry-run", action="store_true", help="with --run: print the commands, run nothing (default: off)")
-    p.add_argument("--steps", type=_positive, help="with --run: run.py --steps (default: run.py's, 500000)")
+    p.add_argument("--steps", type=count(1), help="with --run: run.py --steps (default: run.py's, 500000)")
     p.add_argument("--seeds", default="5", help="with --run: run.py --seeds (default: 5, the paper's)")
-    p.add_argument("--episodes", type=_positive, default=5,
+    p.add_argument("--episodes", type=count(1), default=5,
                    help="with --run: evaluate.py --episodes, per seed (default: 5)")
-    p.add_argument("--best-episodes", type=_positive, default=10,
+    p.add_argument("--best-episodes", type=count(1), default=10,
                    help="with --run: evaluate.py --best-episodes (default: 10)")
     p.add_argument("--videos", type=int, default=0, help="with --run: evaluate.py --videos (default: 0)")
     p.epilog = "Arguments after `--` go to run.py with --run, e.g. -- --num-envs 16 --image-size 84."
@@ -304,12 +242,6 @@ def long_rows(cells: dict, tasks, columns) -> list[dict]:
     return out
 
 
-def _write_atomic(path: pathlib.Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _csv_text(rows, fieldnames=None) -> str:
     buf = io.StringIO()
     if fieldnames is None:
@@ -429,10 +361,10 @@ def _run(argv) -> int:
     rows = table_rows(cells, args.tasks, args.columns)
     missing = missing_cells(cells, chosen, args.tasks, args.columns)
     md = markdown(rows, notes, missing)
-    _write_atomic(out.with_name(out.name + ".md"), md)
-    _write_atomic(out.with_name(out.name + ".csv"), _csv_text(rows))
+    write_atomic(out.with_name(out.name + ".md"), md)
+    write_atomic(out.with_name(out.name + ".csv"), _csv_text(rows))
     long = long_rows(cells, args.tasks, args.columns)
-    _write_atomic(out.with_name(out.name + "_long.csv"),
+    write_atomic(out.with_name(out.name + "_long.csv"),
                   _csv_text(long, ["task", "evaluation", "column", "label", "mean", "std", "episodes", "seeds",
                                    "steps", "success_rate", "paper_mean", "paper_std", "run"]))
     print(md)

@@ -84,7 +84,29 @@ def pytest_configure(config):
         os.environ["VTJAX_FULL_TESTS"] = "1"
 
 
+# --- Worker groups (pytest-xdist --dist loadgroup, pyproject's addopts) ---------------------
+# Files that share compiled programs in memory (session fixtures, make_train's memo, the
+# env Compiled objects) run on one worker; a program traced afresh in another process lowers
+# to other function names and misses the persistent cache. Every other file is a group of its
+# own, as with --dist loadfile. The two shared groups go first, so they start on different workers.
+SHARED_GROUPS = {
+    "tiny-runs": ("tests/experiments/test_run.py", "tests/experiments/test_evaluate.py",
+                  "tests/experiments/test_table1.py", "tests/experiments/test_plots.py",
+                  "tests/experiments/test_learning_curve.py", "tests/experiments/test_learning_curve_seeds.py"),
+    "env-programs": ("tests/envs/test_base.py", "tests/envs/test_scripted.py", "tests/envs/test_dr.py",
+                     "tests/envs/test_osc.py", "tests/envs/test_tasks.py"),
+}
+_GROUP_OF = {path: name for name, paths in SHARED_GROUPS.items() for path in paths}
+
+
+@pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
+    order = list(SHARED_GROUPS)
+    for item in items:
+        path = item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group(_GROUP_OF.get(path, path)))
+    items.sort(key=lambda item: order.index(_GROUP_OF[p]) if (p := item.nodeid.split("::")[0]) in _GROUP_OF
+               else len(order))  # stable: collection order within each group and for the rest
     if os.environ.get("VTJAX_FULL_TESTS") == "1":  # --full or set by the caller
         return
     skip = pytest.mark.skip(reason="slow tier: run with `pytest tests --full`")

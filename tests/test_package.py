@@ -1,5 +1,7 @@
-"""`import vtjax` itself: what it prints."""
+"""`import vtjax` itself: what it prints, and the import graph of the library and the scripts."""
 
+import ast
+import pathlib
 import subprocess
 import sys
 
@@ -17,3 +19,71 @@ def test_import_prints_nothing_on_stdout():
         import warp  # noqa: F401
     except ImportError:
         assert "Failed to import warp" in plain.stdout
+
+
+# ---------------------------------------------------------------------- the import graph
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def _modules(folder: str) -> dict:
+    """{dotted name: path} of the .py files under ROOT/folder."""
+    out = {}
+    for p in sorted((ROOT / folder).rglob("*.py")):
+        parts = list(p.relative_to(ROOT).with_suffix("").parts)
+        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
+    return out
+
+
+def _imports(path: pathlib.Path, top_level_only: bool):
+    """(module, name) of each absolute import in `path` (name None for `import x`); with
+    `top_level_only`, only those that run on import (not in functions, not TYPE_CHECKING)."""
+    tree = ast.parse(path.read_text())
+    if top_level_only:
+        nodes = []
+        for node in tree.body:
+            if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+                continue
+            nodes.extend(ast.walk(node) if isinstance(node, (ast.If, ast.Try)) else [node])
+    else:
+        nodes = list(ast.walk(tree))
+    for n in nodes:
+        if isinstance(n, ast.Import):
+            yield from ((a.name, None) for a in n.names)
+        elif isinstance(n, ast.ImportFrom) and n.module and n.level == 0:
+            yield from ((n.module, a.name) for a in n.names)
+
+
+def test_the_library_has_no_import_cycles():
+    mods = _modules("vtjax")
+    graph = {}
+    for m, path in mods.items():
+        targets = {f"{mod}.{name}" if name and f"{mod}.{name}" in mods else mod
+                   for mod, name in _imports(path, top_level_only=True)}
+        # A submodule importing its own package (`import vtjax` in vtjax.train) is no cycle.
+        graph[m] = {t for t in targets if t in mods and t != m and not m.startswith(t + ".")}
+    assert graph["vtjax.envs.base"] >= {"vtjax.envs.dr", "vtjax.render"}  # the graph is read, not empty
+    done, cycles = set(), []
+
+    def visit(m, stack):
+        for t in sorted(graph[m]):
+            if t in stack:
+                cycles.append(stack[stack.index(t):] + [t])
+            elif t not in done:
+                visit(t, stack + [t])
+        done.add(m)
+    for m in sorted(graph):
+        if m not in done:
+            visit(m, [m])
+    assert not cycles, cycles
+
+
+def test_the_library_imports_no_script_and_no_script_imports_another():
+    experiments = {p.stem: p for p in (ROOT / "experiments").glob("*.py")}
+    scripts = {name for name, p in experiments.items() if "__main__" in p.read_text()}
+    assert {"run", "evaluate", "table1", "plots", "learning_curve"} <= scripts
+    for path in _modules("vtjax").values():
+        names = {mod.split(".")[0] for mod, _ in _imports(path, top_level_only=False)}
+        assert not names & set(experiments), (path, names & set(experiments))
+    for name in scripts:
+        imported = {mod.split(".")[0] for mod, _ in _imports(experiments[name], top_level_only=False)}
+        assert not imported & (scripts - {name}), (name, imported & scripts)

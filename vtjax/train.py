@@ -143,6 +143,35 @@ def _make_train_cached(cfg: TrainConfig) -> Trainer:
     return _make_train(cfg)
 
 
+def _memoised(fn, cfg: TrainConfig, *args):
+    try:
+        return fn(dataclasses.replace(cfg, seed=0), *args)  # the seed only picks keys, which are arguments
+    except TypeError:  # an unhashable field (a list for a tuple): build it uncached
+        return fn.__wrapped__(cfg, *args)
+
+
+def eval_env(cfg: TrainConfig, dr=None):
+    """The env that evaluates `cfg`'s agents under DR `dr` (None: none), one per config and process."""
+    return _memoised(_eval_env, cfg, dr)
+
+
+def evaluation(cfg: TrainConfig, dr=None, episodes: int | None = None) -> Callable:
+    """jit of ``(agent, key) -> evaluate(agent, eval_env(cfg, dr), key, episodes)`` (default:
+    cfg.eval_episodes), one per (config, dr, episodes) and process, as make_train's trainers are."""
+    return _memoised(_evaluation, cfg, dr, cfg.eval_episodes if episodes is None else episodes)
+
+
+@functools.lru_cache(maxsize=8)
+def _eval_env(cfg: TrainConfig, dr):
+    return make_env(cfg, dr=dr)
+
+
+@functools.lru_cache(maxsize=16)
+def _evaluation(cfg: TrainConfig, dr, episodes: int) -> Callable:
+    env = eval_env(cfg, dr)
+    return jax.jit(lambda agent, key: evaluate(agent, env, key, episodes))
+
+
 def _make_train(cfg: TrainConfig) -> Trainer:
     agent_cfg = cfg.agent
     env = make_env(cfg, dr=agent_cfg.train_dr)

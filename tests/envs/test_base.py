@@ -117,10 +117,11 @@ def test_batch_step_equals_vmapped_step_across_a_reset(compiled_by_task):
         return (s.obs, s.info["final_obs"], s.reward, s.data.qpos, s.data.qvel), (s.done, s.info["step"],
                                                                                     s.metrics["episodes"])
 
-    sa = sb = c.reset(c.keys(seed=5))
+    # Both step the same state each time, so chaotic drift over the horizon does not add up.
+    sa = c.reset(c.keys(seed=5))
     a, b = [], []
     for act in actions:
-        sa, sb = c.step(sa, act), batch_step(sb, act)
+        sa, sb = c.step(sa, act), batch_step(sa, act)
         a.append(seen(sa))
         b.append(seen(sb))
     (a_obs, a_books), (b_obs, b_books) = (jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *t)

@@ -12,8 +12,8 @@ from vtjax.envs import dr as dr_lib
 def test_dr_dynamics_ranges_and_robot_untouched(task):
     env = vtjax.make(task, dr="dynamics")
     keys = jax.random.split(jax.random.key(0), 8)
-    sys = jax.jit(jax.vmap(lambda k: dr_lib.dr_dynamics(k, env)))(keys)
-    masks = dr_lib.object_masks(env)
+    sys = jax.jit(jax.vmap(lambda k: dr_lib.dr_dynamics(k, env.mj_model, env.object_bodies)))(keys)
+    masks = dr_lib.object_masks(env.mj_model, env.object_bodies)
     m = env.mj_model
     robot_geoms = np.isin(m.geom_bodyid, env.robot_bodies)
     assert robot_geoms.any() and not (robot_geoms & masks["geom"]).any()

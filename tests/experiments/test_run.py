@@ -373,6 +373,26 @@ def test_resume_of_an_unreadable_state_is_refused_untouched(tiny_run, capsys, tm
 
 
 def test_resume_continues_from_the_checkpoint_without_duplicate_rows(tiny_run, capsys, tmp_path):
+    # A run cut after its step-20 checkpoint: the step-40 checkpoint gone, its row still logged.
+    # Same config, so the resume reuses the fixture's compiled programs (make_train's memo).
+    folder = tmp_path / "run"
+    shutil.copytree(tiny_run[0], folder)
+    before, _ = _rows(folder)
+    shutil.rmtree(folder / "checkpoints" / "40")
+    rc, err = call(["--resume", str(folder), "--videos", "0"], capsys)
+    assert rc == 0, err
+    assert "resumed" in err and "at step 20" in err
+    jsonl, csv_rows = _rows(folder)
+    assert [r["step"] for r in jsonl] == [20, 40] and [int(r["step"]) for r in csv_rows] == [20, 40]
+    assert jsonl[0] == before[0] and jsonl[1]["wall_s"] > jsonl[0]["wall_s"] and jsonl[1]["updates"] > 0
+    assert json.loads((folder / "config.json").read_text())["resumed"][-1]
+    assert json.loads((folder / "eval.json").read_text())["step"] == 40
+    with ckpt.Checkpoints(folder / "checkpoints", create=False) as c:
+        assert c.steps() == [20, 40]
+
+
+@pytest.mark.slow
+def test_resume_with_more_steps_continues_without_duplicate_rows(tiny_run, capsys, tmp_path):
     folder = tmp_path / "run"
     shutil.copytree(tiny_run[0], folder)
     before, _ = _rows(folder)

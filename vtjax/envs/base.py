@@ -15,10 +15,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import mujoco
-import numpy as np
 from flax import struct
 from mujoco import mjx
 
+from vtjax import render
 from vtjax.envs import dr as dr_lib
 from vtjax.envs import osc, panda, scenes
 
@@ -106,8 +106,6 @@ class Env:
 
     def _setup_rendering(self, camera: str) -> None:
         """Static renderer data: the visible scene, lights, default looks, one sensor per pad."""
-        from vtjax import render  # the physics-only API needs no renderer
-
         m = self.mj_model
         self.camera_id = _id(m, mujoco.mjtObj.mjOBJ_CAMERA, camera)
         self.render_scene = render.scene_from_model(m)
@@ -201,7 +199,7 @@ class Env:
     def _reset_physics(self, key: jax.Array):
         """(data, sys, q_home, visual) of a fresh episode: placement, DR, physics forward."""
         k_q, k_task, k_dr, k_vis = jax.random.split(key, 4)
-        sys = dr_lib.dr_dynamics(k_dr, self) if "dynamics" in self.dr else {}
+        sys = dr_lib.dr_dynamics(k_dr, self.mj_model, self.object_bodies) if "dynamics" in self.dr else {}
         visual = self.visual_params(k_vis)
         data = mjx.make_data(self.mjx_model)
         q0 = jnp.asarray(panda.INIT_QPOS, jnp.float32) + 0.02 * jax.random.normal(k_q, (7,))
@@ -218,8 +216,6 @@ class Env:
             return {}
         if "visual" not in self.dr:
             return self.visual_defaults
-        from vtjax import render
-
         return render.randomize_visual(key, self.visual_defaults, render.VisualDRConfig(color_groups=self.colour_groups()))
 
     def colour_groups(self) -> tuple[int, ...] | None:
@@ -330,8 +326,6 @@ class Env:
 
     def imprints(self, data: mjx.Data, sys: dict[str, jax.Array] | None = None) -> jax.Array:
         """imprint_m[n_pads, res, res] in [0, h] (m) of every tactile pad."""
-        from vtjax import render
-
         sys = sys or {}
         return jnp.stack([
             render.imprint(s.replace(scene=self._with_sizes(s.scene, sys)), data.geom_xpos, data.geom_xmat)
@@ -343,8 +337,6 @@ class Env:
 
         Uses the episode's DR Visual looks when the env has them. Defaults to image_size.
         """
-        from vtjax import render
-
         cam = camera if isinstance(camera, int) else _id(self.mj_model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
         visual = state.info.get("visual") or self.visual_defaults
         img = render.render(self._with_sizes(self.render_scene, state.info["sys"]), self.lights, visual, state.data,
@@ -358,8 +350,6 @@ class Env:
         deeper than render.DEFAULT_CONTACT_THRESHOLD_M); without it, the physics' own: a pad
         contact deeper than PAD_CONTACT_DEPTH.
         """
-        from vtjax import render
-
         obs = {}
         contact = self.pad_contact(data)
         if "camera" in self.sensors:

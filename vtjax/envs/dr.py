@@ -10,14 +10,12 @@ the nominal model each episode (robosuite DynamicsModder defaults):
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Sequence
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
-
-if TYPE_CHECKING:
-    from vtjax.envs.base import Env
 
 # field -> (ratio, what the field is indexed by)
 DYNAMICS_RATIOS: dict[str, tuple[float, str]] = {
@@ -32,11 +30,10 @@ DYNAMICS_RATIOS: dict[str, tuple[float, str]] = {
 }
 
 
-def object_masks(env: "Env") -> dict[str, np.ndarray]:
-    """bool masks over geoms, bodies and dofs that belong to the task's objects."""
-    m = env.mj_model
+def object_masks(m: mujoco.MjModel, object_bodies: Sequence[int]) -> dict[str, np.ndarray]:
+    """bool masks over geoms, bodies and dofs that belong to the task's objects (`object_bodies`)."""
     bodies = np.zeros(m.nbody, bool)
-    bodies[list(env.object_bodies)] = True
+    bodies[list(object_bodies)] = True
     return {
         "body": bodies,
         "geom": bodies[m.geom_bodyid],
@@ -50,13 +47,13 @@ def _perturb(key: jax.Array, nominal: np.ndarray, ratio: float, mask: np.ndarray
     return jnp.asarray(nominal, jnp.float32) * (1.0 + jnp.where(mask, noise, 0.0))
 
 
-def dr_dynamics(key: jax.Array, env: "Env") -> dict[str, jax.Array]:
-    """Randomised copies of the DYNAMICS_RATIOS fields for one episode."""
-    masks = object_masks(env)
+def dr_dynamics(key: jax.Array, m: mujoco.MjModel, object_bodies: Sequence[int]) -> dict[str, jax.Array]:
+    """Randomised copies of `m`'s DYNAMICS_RATIOS fields for one episode, the objects' entries only."""
+    masks = object_masks(m, object_bodies)
     keys = jax.random.split(key, len(DYNAMICS_RATIOS))
     out = {}
     for k, (field, (ratio, axis)) in zip(keys, DYNAMICS_RATIOS.items()):
-        out[field] = _perturb(k, np.asarray(getattr(env.mj_model, field)), ratio, masks[axis])
+        out[field] = _perturb(k, np.asarray(getattr(m, field)), ratio, masks[axis])
     # solimp's d0, dmid live in (0, 1); the width stays positive.
     solimp = out["geom_solimp"]
     out["geom_solimp"] = solimp.at[:, :2].set(jnp.clip(solimp[:, :2], 1e-4, 0.9999))

@@ -1,0 +1,93 @@
+"""What the experiments/ scripts share: the usage error and the parser that raises it, count
+arguments, --set overrides, atomic writes and the persistent compilation cache.
+
+A script catches `UsageError` in its main and prints it as one line ``<prog>: error: ...``
+with exit status 2, so bad input never reaches a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+
+from vtjax.agents.config import AgentConfig
+from vtjax.checkpoint import coerce, field_types
+from vtjax.train import TrainConfig
+
+TRAIN_TYPES = field_types(TrainConfig)
+AGENT_TYPES = field_types(AgentConfig)
+TRAIN_SETTABLE = tuple(k for k in TRAIN_TYPES if k != "agent")  # --set names of train fields
+
+
+class UsageError(Exception):
+    """Bad input: printed as one line, exit status 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse whose errors raise UsageError instead of printing usage and exiting."""
+
+    def error(self, message):
+        raise UsageError(message)
+
+
+def count(minimum: int):
+    """An argparse type: an integer >= `minimum`, with the error naming what was expected."""
+    what = {0: "a non-negative integer", 1: "a positive integer"}.get(minimum, f"an integer >= {minimum}")
+
+    def parse(text: str) -> int:
+        try:  # the config files' int parsing: "1e5" and "100_000" too
+            value = coerce(text, int, "value")
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+        return value
+    return parse
+
+
+def parse_set(items: list[str]) -> dict:
+    """--set KEY=VALUE items as {"train": {...}, "agent": {...}}, each value typed by its field."""
+    train, agent = {}, {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise UsageError(f"--set {item!r}: expected KEY=VALUE")
+        name = key[len("agent."):] if key.startswith("agent.") else key
+        if name == "variant":
+            raise UsageError("--set variant=...: pick a variant with --agent (it sets all the variant's fields)")
+        if name in AGENT_TYPES:
+            types_, target = AGENT_TYPES, agent
+        elif name in TRAIN_SETTABLE and not key.startswith("agent."):
+            types_, target = TRAIN_TYPES, train
+        else:
+            raise UsageError(f"--set {item!r}: unknown key {key!r}; valid keys: agent fields "
+                             f"{', '.join(f for f in AGENT_TYPES if f != 'variant')}; train fields "
+                             f"{', '.join(TRAIN_SETTABLE)}")
+        try:
+            target[name] = coerce(value.strip(), types_[name], f"--set {key}")
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+    return {"train": train, "agent": agent}
+
+
+def write_atomic(path: pathlib.Path, text: str) -> None:
+    """A reader sees the old file or the new one, never half of one."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_json(path: pathlib.Path, data) -> None:
+    write_atomic(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
+
+
+def enable_compilation_cache() -> None:
+    """JAX's persistent compilation cache in JAX_COMPILATION_CACHE_DIR (default ~/.cache/vtjax/jax)."""
+    import jax
+
+    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "vtjax" / "jax"))
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
