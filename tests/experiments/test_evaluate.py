@@ -112,7 +112,7 @@ def test_folder_that_is_no_run_is_refused_untouched(tmp_path):
     (["--protocol", "sideways"], ["unknown protocol 'sideways'", "same, dr_dynamics, dr_visual, all"]),
     (["--videos", "3", "--best-episodes", "2"], ["--videos 3", "--best-episodes"]),
     (["--protocol", "same", "--videos", "1", "--video-protocol", "dr_visual"], ["dr_visual", "evaluated protocols"]),
-    (["--episodes", "0"], ["--episodes", ">= 1"]),
+    (["--episodes", "0"], ["--episodes", "must be a positive integer"]),
     (["--bogus"], ["unrecognized arguments: --bogus"]),
 ])
 def test_bad_options_are_refused_untouched(evaluated_run, argv, fragments):
