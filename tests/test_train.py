@@ -4,10 +4,10 @@ The learning tests are the slow tier (`pytest tests --full`; about 10 minutes on
 the quick tier trains through experiments/run.py's tiny runs (tests/experiments).
 
 One trainer is compiled once for the module (a few minutes on 2 cores) and trained for 3,000
-agent steps; the tests read its history. (At 2,000 steps the same agent was only 2.6x a
-random policy; at 3,000 it reached an eval return of 1.01 against ~0.08 for random.)
+agent steps (fewer leave it too close to a random policy for the learning test); the tests
+read its history.
 
-Learning configuration (stated here as the issue asks): TactileReach with camera (16 x 16)
+Learning configuration: TactileReach with camera (16 x 16)
 and proprio, 25-step episodes, 4 parallel envs, MP-DrQv2 with a smaller network (feature 32,
 hidden 128), lr 3e-4, batch 64, 400 seed frames, std linear(1.0 -> 0.2) over the run.
 """
@@ -15,7 +15,6 @@ hidden 128), lr 3e-4, batch 64, 400 seed frames, std linear(1.0 -> 0.2) over the
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

@@ -1,4 +1,4 @@
-"""Hostile input (issue 7 item 5, issue 5's bad input): hypothesis-generated command lines,
+"""Hostile input: hypothesis-generated command lines,
 `vtjax.make` arguments, config files, corrupted checkpoints and run folders.
 
 Every generated case is invalid by construction and must give one clear line

@@ -25,7 +25,7 @@ from .conftest import ROOT, assert_usage_error, call, load_script
 TINY = ["--image-size", "16", "--horizon", "10", "--chunk-steps", "20", "--steps", "40", "--eval-every", "20",
         "--eval-episodes", "2", "--num-envs", "1", "--set", "batch_size=8", "--set", "num_seed_frames=20",
         "--set", "replay_capacity=40"]
-SESSION_3_FOLDER = ROOT / "experiments" / "results" / "tactile_reach" / "mp_drqv2"  # no resolved config, no policy
+OLD_FOLDER = ROOT / "experiments" / "results" / "tactile_reach" / "mp_drqv2"  # no resolved config, no policy
 
 # Failed orbax restores in earlier modules (corrupted-checkpoint tests) leave coroutines that are
 # collected later, in whichever test runs then; this module's long tests are often that one.
@@ -81,12 +81,12 @@ def test_the_saved_policy_replays_the_last_evaluation(curve_run):
 
 def test_the_results_layout_reads_a_new_folder_like_an_old_one(curve_run, tmp_path):
     """A new folder (with --horizon / --image-size / --set in its config.json) is a results-layout
-    run; the session-3 folders, written before those flags, still read with the defaults."""
+    run; the older results folders, written without those flags, still read with the defaults."""
     from runfolders import read_run  # noqa: PLC0415  (experiments/ is on sys.path via load_script)
 
     new = read_run(curve_run)
     assert new.layout == "results" and new.horizon == 10 and new.seeds == (0,)
-    old = read_run(SESSION_3_FOLDER)
+    old = read_run(OLD_FOLDER)
     assert old.layout == "results" and old.horizon == 500
 
 
@@ -117,7 +117,7 @@ def test_protocol_of_a_folder_equals_the_protocol_the_run_wrote(lc, curve_run, t
 def test_protocol_of_refuses_folders_it_cannot_evaluate(lc, curve_run, tmp_path):
     assert_refused(lc, ["--protocol-of", tmp_path / "absent"], "no config.json")
     old = tmp_path / "session3"
-    shutil.copytree(SESSION_3_FOLDER, old)
+    shutil.copytree(OLD_FOLDER, old)
     assert_refused(lc, ["--protocol-of", old], "resolved_config", folder=old)
     no_policy = tmp_path / "no_policy"
     shutil.copytree(curve_run, no_policy)

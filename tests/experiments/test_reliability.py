@@ -1,4 +1,4 @@
-"""Reliability of experiments/run.py (issue 7): determinism, crash-safe resume under SIGKILL,
+"""Reliability of experiments/run.py: determinism, crash-safe resume under SIGKILL,
 SIGINT/SIGTERM, the NaN guard, the replay memory check, TensorBoard event files.
 
 Two kinds of tests:
