@@ -80,6 +80,8 @@ def pytest_addoption(parser):
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: minutes per test on 2 cores; runs only with --full")
+    # Registered here too, so `-p no:xdist` runs without an unknown-mark warning.
+    config.addinivalue_line("markers", "xdist_group(name): the pytest-xdist worker group (below)")
     if config.getoption("--full"):  # test modules read it at import, for their full-size settings
         os.environ["VTJAX_FULL_TESTS"] = "1"
 

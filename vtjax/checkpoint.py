@@ -602,7 +602,8 @@ def load_policy(path: str | pathlib.Path, template_agent) -> tuple[Any, int]:
         if x.shape != tuple(t.shape) or x.dtype != t.dtype:
             raise ValueError(f"{name} is {x.dtype}{list(x.shape)}, the config needs "
                              f"{t.dtype}{list(t.shape)} (another variant, sensors or image size?)")
-        return jnp.asarray(x)
+        # Committed, as a trained agent's arrays are: the same lowered evaluation program.
+        return jax.device_put(x, jax.sharding.SingleDeviceSharding(jax.devices()[0]))
 
     try:
         with np.load(path, allow_pickle=False) as data:
