@@ -44,7 +44,7 @@ import numpy as np  # noqa: E402
 from vtjax import checkpoint as ckpt  # noqa: E402
 from vtjax import train  # noqa: E402
 
-from cli import Parser, UsageError, count, enable_compilation_cache, write_atomic  # noqa: E402
+from cli import Parser, UsageError, count, enable_compilation_cache, write_atomic, write_json  # noqa: E402
 from runfolders import EVALUATION_FILE, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, VIDEO_DIR  # noqa: E402
 
 PROG = "evaluate.py"
@@ -169,8 +169,7 @@ class Evaluator:
         return train.eval_env(self.loaded.config, PROTOCOL_DR[protocol])
 
     def fn(self, protocol: str, episodes: int):
-        if protocol == "same" and episodes == self.loaded.config.eval_episodes:
-            return self.loaded.trainer.evaluate  # run.py's own evaluation program: a compilation cache hit
+        # Same protocol and episodes as the run's evaluations: the trainer's own program.
         return train.evaluation(self.loaded.config, PROTOCOL_DR[protocol], episodes)
 
     def __call__(self, protocol: str, agent, key, episodes: int) -> dict:
@@ -274,7 +273,7 @@ def write_outputs(record: dict, out: pathlib.Path) -> pathlib.Path:
     writer = csv.DictWriter(buf, CSV_COLUMNS)
     writer.writeheader()
     writer.writerows(csv_rows(record))
-    write_atomic(out, json.dumps(record, indent=2, allow_nan=False) + "\n")
+    write_json(out, record)
     write_atomic(csv_path, buf.getvalue())
     return csv_path
 

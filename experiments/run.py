@@ -707,8 +707,8 @@ def train_run(trainer, cfg: TrainConfig, run_dir: pathlib.Path, opts: RunOptions
     ckpts = ckpt.Checkpoints(run_dir / ckpt.CHECKPOINT_DIR, keep=opts.keep, cleanup_tmp=True)
     step = int(ts.step)
     state_gb = sum(x.nbytes for x in jax.tree.leaves(ts)) / 1e9
-    replay_gb = sum(x.nbytes for x in jax.tree.leaves(getattr(ts, "buffer", ()))) / 1e9
     buffer = getattr(ts, "buffer", None)
+    replay_gb = sum(x.nbytes for x in jax.tree.leaves(buffer)) / 1e9
     slots = f"{buffer.reward.size:,} transitions, " if buffer is not None else ""
     _log(f"{position}train state {state_gb:.2f} GB (replay {slots}{replay_gb:.2f} GB: agent.replay_capacity "
          f"{cfg.agent.replay_capacity:,} or what {cfg.steps:,} steps write, whichever is less), about what each "

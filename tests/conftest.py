@@ -103,12 +103,14 @@ _GROUP_OF = {path: name for name, paths in SHARED_GROUPS.items() for path in pat
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
-    order = list(SHARED_GROUPS)
+    rank = {name: i for i, name in enumerate(SHARED_GROUPS)}
+    groups = {}
     for item in items:
         path = item.nodeid.split("::")[0]
-        item.add_marker(pytest.mark.xdist_group(_GROUP_OF.get(path, path)))
-    items.sort(key=lambda item: order.index(_GROUP_OF[p]) if (p := item.nodeid.split("::")[0]) in _GROUP_OF
-               else len(order))  # stable: collection order within each group and for the rest
+        groups[item.nodeid] = _GROUP_OF.get(path, path)
+        item.add_marker(pytest.mark.xdist_group(groups[item.nodeid]))
+    # Stable: collection order within each group and for the rest.
+    items.sort(key=lambda item: rank.get(groups[item.nodeid], len(rank)))
     if os.environ.get("VTJAX_FULL_TESTS") == "1":  # --full or set by the caller
         return
     skip = pytest.mark.skip(reason="slow tier: run with `pytest tests --full`")

@@ -270,17 +270,20 @@ class Checkpoints:
         in place when its written slots fit, else CheckpointError.
         """
         step = self._step(step)
-        saved, want = self._replay_slots(step), _replay_slots(template)
-        if saved is not None and want is not None and saved != want:
-            # The run's --steps changed, and with it the replay's size (vtjax.train.replay_slots).
-            state, meta = self.restore(template.replace(buffer=_with_slots(template.buffer, saved)), step)
-            written = int(np.max(state.buffer.written))
-            if written >= min(saved, want):
-                raise CheckpointError(
-                    f"checkpoint step {step} in {self.directory} has a replay of {saved} slots per env, {written} "
-                    f"of them written; this run's replay has {want}, which cannot hold them in place: resume with "
-                    f"--steps at least as large as the run was started with")
-            return state.replace(buffer=replay.resize(state.buffer, want)), meta
+        saved, want = self._saved_replay_slots(step), _replay_slots(template)
+        if saved is None or want is None or saved == want:
+            return self._restore_state(template, step)
+        # The run's --steps changed, and with it the replay's size (vtjax.train.replay_slots).
+        state, meta = self._restore_state(template.replace(buffer=_with_slots(template.buffer, saved)), step)
+        written = int(np.max(state.buffer.written))
+        if written >= min(saved, want):
+            raise CheckpointError(
+                f"checkpoint step {step} in {self.directory} has a replay of {saved} slots per env, {written} "
+                f"of them written; this run's replay has {want}, which cannot hold them in place: resume with "
+                f"--steps at least as large as the run was started with")
+        return state.replace(buffer=replay.resize(state.buffer, want)), meta
+
+    def _restore_state(self, template, step: int) -> tuple[Any, dict]:
         agent_t, rest_t = _split(template)
         if agent_t is None:
             state, meta = self._restore_items(step, state=rest_t)
@@ -288,7 +291,7 @@ class Checkpoints:
         items, meta = self._restore_items(step, agent=agent_t, state=rest_t)
         return items["state"].replace(agent=items["agent"]), meta
 
-    def _replay_slots(self, step: int) -> int | None:
+    def _saved_replay_slots(self, step: int) -> int | None:
         """Slots per env of the replay saved at `step` (None if its state has no replay)."""
         try:
             tree = self._manager.item_metadata(step)["state"]

@@ -131,16 +131,7 @@ def make_train(cfg: TrainConfig) -> Trainer:
     trace can lower to differently named functions, which the persistent cache would miss.
     """
     check_config(cfg)
-    try:
-        trainer = _make_train_cached(dataclasses.replace(cfg, seed=0))
-    except TypeError:  # an unhashable field (a list for a tuple): build it uncached
-        trainer = _make_train(cfg)
-    return trainer._replace(config=cfg)
-
-
-@functools.lru_cache(maxsize=8)
-def _make_train_cached(cfg: TrainConfig) -> Trainer:
-    return _make_train(cfg)
+    return _memoised(_make_train, cfg)._replace(config=cfg)
 
 
 def _memoised(fn, cfg: TrainConfig, *args):
@@ -172,10 +163,10 @@ def _evaluation(cfg: TrainConfig, dr, episodes: int) -> Callable:
     return jax.jit(lambda agent, key: evaluate(agent, env, key, episodes))
 
 
+@functools.lru_cache(maxsize=8)
 def _make_train(cfg: TrainConfig) -> Trainer:
     agent_cfg = cfg.agent
     env = make_env(cfg, dr=agent_cfg.train_dr)
-    eval_env = make_env(cfg, dr=None)
     n = cfg.num_envs
     every = agent_cfg.update_every_steps
     updates_per_iter = max(1, n // every)
@@ -291,8 +282,7 @@ def _make_train(cfg: TrainConfig) -> Trainer:
 
     parts = LoopParts(collect=collect, update_round=update_round, skipped_round=skipped_round, summarize=summarize)
     return Trainer(config=cfg, env=env, init=jax.jit(init), train_chunk=jax.jit(train_chunk, donate_argnums=0),
-                   evaluate=jax.jit(lambda agent, key: evaluate(agent, eval_env, key, cfg.eval_episodes)),
-                   iterations_per_chunk=iters, eval_env=eval_env, parts=parts)
+                   evaluate=evaluation(cfg), iterations_per_chunk=iters, eval_env=eval_env(cfg), parts=parts)
 
 
 def round_record(out: dict, due: jax.Array, upd: dict) -> dict:
