@@ -27,6 +27,11 @@ def test_interface_proprio():
     nxt = jax.eval_shape(env.step, state, jax.ShapeDtypeStruct((6,), jnp.float32))
     assert jax.tree.structure(nxt) == jax.tree.structure(state)  # a loop carry for the trainer's scan
     assert nxt.done.dtype == jnp.float32 and nxt.reward.shape == ()
+    # A metric a wrapper added (Brax's EvalWrapper adds "reward") survives a step, so the carry
+    # of the wrapper's scan keeps its structure.
+    state.metrics["reward"] = state.reward
+    nxt = jax.eval_shape(env.step, state, jax.ShapeDtypeStruct((6,), jnp.float32))
+    assert set(nxt.metrics) == {"success", "contact", "reward"}
     if vpg.HAVE_PLAYGROUND:
         from mujoco_playground._src import mjx_env
 

@@ -129,10 +129,12 @@ class PlaygroundEnv(_Base):
                 out[f"pixels/{name}"] = obs[name].astype(jnp.float32) / 255.0
         return out
 
-    def _wrap(self, s: vtjax.State, done: jax.Array) -> State:
+    def _wrap(self, s: vtjax.State, done: jax.Array, carried: dict | None = None) -> State:
         info = {k: v for k, v in s.info.items() if k not in ("final_obs", "final_contact")}
         info["vtjax_metrics"] = s.metrics
-        metrics = {"success": s.metrics["success"], "contact": info["contact"].astype(jnp.float32)}
+        # Keys a wrapper added (Brax's EvalWrapper adds "reward") stay, as Playground's envs keep them:
+        # a scan over steps needs the same metrics structure in and out.
+        metrics = {**(carried or {}), "success": s.metrics["success"], "contact": info["contact"].astype(jnp.float32)}
         return State(data=s.data, obs=self._obs(s.obs), reward=s.reward, done=done.astype(jnp.float32),
                      metrics=metrics, info=info)
 
@@ -146,7 +148,7 @@ class PlaygroundEnv(_Base):
         inner = vtjax.State(data=state.data, obs={}, reward=state.reward, done=state.done > 0, metrics=metrics,
                             info=info)
         s = self.env.advance(inner, action)
-        return self._wrap(s, s.done)
+        return self._wrap(s, s.done, carried=state.metrics)
 
 
 def make(task: str, sensors=("proprio",), dr=None, image_size: int = 84, camera: str = "agentview",
