@@ -49,13 +49,11 @@ import subprocess
 import sys
 import time
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
-
-import vtjax  # noqa: E402  (sets CPU XLA flags before jax starts)
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+import vtjax  # sets CPU XLA flags before jax starts
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 STEPS_PER_CALL = 10  # control steps per jitted call (a lax.scan), as a training loop does
@@ -373,8 +371,7 @@ def bench_torch_update(config_name: str, batch: int, size: int, updates_per_call
     """PyTorch DrQ-v2 updates/s of the same shapes as `bench_agent_update` (eager, CPU)."""
     import torch
 
-    sys.path.insert(0, str(ROOT / "experiments"))
-    import torch_drqv2
+    import torch_drqv2  # experiments/, beside this script
 
     variant, sensors = AGENT_CONFIGS[config_name]
     spec, action_size = frame_spec(AGENT_TASK, sensors, size)
@@ -787,7 +784,8 @@ def benchmark(argv=None) -> tuple[list[dict], str]:
         jax.config.update("jax_enable_compilation_cache", cache_was)
 
     rows = runner.rows
-    header = (f"## {datetime.date.today().isoformat()}: {', '.join(args.sections)}\n\n"
+    header = (f"## Benchmark run: {', '.join(args.sections)} "
+              f"({jax.devices()[0].device_kind}, {datetime.date.today().isoformat()})\n\n"
               f"Machine: {machine()}  \nVersions: {versions()}  \n"
               f"Command: `python experiments/benchmark.py {' '.join(argv if argv is not None else sys.argv[1:])}`\n\n")
     text = header + table(rows) + "\n\nPeak memory per section:\n\n" + memory_table(rows)

@@ -13,7 +13,8 @@
 
 Writes RUN_DIR/evaluation.json and evaluation.csv (per row: mean, std, per-episode returns,
 success rate, tactile contacts), and with --videos N, N episodes of the best seed as GIFs in
-RUN_DIR/videos/ (camera view beside the tactile imprints). Protocols evaluated earlier for the
+RUN_DIR/videos/ (camera view beside the tactile imprints), with an mp4 beside each where
+imageio-ffmpeg is installed. Protocols evaluated earlier for the
 same best seed, checkpoint step, episode count and --seed are kept in evaluation.json.
 Each protocol's episodes come from its own key (fold_in(key(--seed), index)), so a protocol
 gives the same numbers whether evaluated alone or with --protocol all.
@@ -33,19 +34,15 @@ import pathlib
 import sys
 import time
 
-HERE = pathlib.Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
-sys.path.insert(0, str(HERE))
+import vtjax  # sets CPU XLA flags before jax starts
+import jax
+import numpy as np
 
-import vtjax  # noqa: E402  (sets CPU XLA flags before jax starts)
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
+from vtjax import checkpoint as ckpt
+from vtjax import train
 
-from vtjax import checkpoint as ckpt  # noqa: E402
-from vtjax import train  # noqa: E402
-
-from cli import Parser, UsageError, count, enable_compilation_cache, write_atomic, write_json  # noqa: E402
-from runfolders import EVALUATION_FILE, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, VIDEO_DIR  # noqa: E402
+from vtjax.cli import Parser, UsageError, count, enable_compilation_cache, write_atomic, write_json
+from vtjax.runfolders import EVALUATION_FILE, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, VIDEO_DIR
 
 PROG = "evaluate.py"
 CSV_FILE = "evaluation.csv"
@@ -68,7 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=pathlib.Path,
                    help=f"evaluation JSON path; the CSV goes beside it (default: RUN_DIR/{EVALUATION_FILE})")
     p.add_argument("--videos", type=count(0), default=0,
-                   help=f"GIFs of this many of the best seed's evaluation episodes in RUN_DIR/{VIDEO_DIR}/, at most "
+                   help=f"GIFs (and mp4s, with imageio-ffmpeg) of this many of the best seed's evaluation episodes in "
+                        f"RUN_DIR/{VIDEO_DIR}/, at most "
                         "--best-episodes (default: 0)")
     p.add_argument("--video-protocol", metavar="PROTOCOL",
                    help=f"protocol of the video episodes, one of {', '.join(PROTOCOLS)} (default: same if "
@@ -320,16 +318,16 @@ def _run(argv) -> int:
     ev = record.pop("_evaluator")
     videos = []
     if args.videos:
-        import videos as videos_lib
+        from vtjax import videos as videos_lib
 
         best = record["best_seed"]
         keys = train.episode_keys(protocol_key(jax.random.key(args.seed), video_protocol), args.best_episodes)
         t1 = time.perf_counter()
         frames = videos_lib.rollout_frames(loaded.agents[best], ev.env_of(video_protocol), keys[:args.videos],
                                            camera_size=args.video_size)
-        videos = [{**r, "protocol": video_protocol, "seed": best} for r in videos_lib.write_gif_records(
-            frames, args.run_dir, VIDEO_DIR, prefix=f"{video_protocol}_seed{best}")]
-        _log(f"wrote {len(videos)} GIF(s) to {args.run_dir / VIDEO_DIR} ({time.perf_counter() - t1:.1f} s)")
+        videos = [{**r, "protocol": video_protocol, "seed": best} for r in videos_lib.write_video_records(
+            frames, args.run_dir, VIDEO_DIR, prefix=f"{video_protocol}_seed{best}", mp4=videos_lib.has_mp4())]
+        _log(f"wrote {len(videos)} video(s) to {args.run_dir / VIDEO_DIR} ({time.perf_counter() - t1:.1f} s)")
     record["videos"] = videos
     try:
         previous = json.loads(out.read_text()) if out.is_file() else None

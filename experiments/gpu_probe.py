@@ -27,18 +27,15 @@ import collections
 import gzip
 import json
 import pathlib
-import sys
 import time
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+import vtjax
+import jax
+import jax.numpy as jnp
 
-import vtjax  # noqa: E402
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-
-from vtjax.agents import drqv2, frame_stack, make_config  # noqa: E402
-from vtjax.agents.config import COMPUTE_DTYPES  # noqa: E402
-from vtjax.train import MULTI_SEED_LAYOUTS, TrainConfig, make_env, make_multi_seed, make_train, seed_map  # noqa: E402
+from vtjax.agents import drqv2, frame_stack, make_config
+from vtjax.agents.config import COMPUTE_DTYPES
+from vtjax.train import MULTI_SEED_LAYOUTS, TrainConfig, make_env, make_multi_seed, make_train, seed_map
 
 STEPS_PER_CALL = 10
 PROFILE_CALLS = 3  # traced calls per profiled row

@@ -13,18 +13,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import pathlib
 import platform
-import sys
 import time
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+import vtjax  # noqa: F401  (sets CPU XLA flags before jax starts)
+import jax
+import numpy as np
 
-import vtjax  # noqa: E402,F401  (sets CPU XLA flags before jax starts)
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-
-import vtjax.gym as vgym  # noqa: E402
+import vtjax.gym as vgym
 
 
 def _median_ms(fn, steps: int) -> float:

@@ -28,19 +28,16 @@ import pathlib
 import sys
 import time
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import vtjax  # noqa: F401  (CPU XLA flags before jax starts)
+import jax
+import numpy as np
 
-import vtjax  # noqa: E402,F401  (CPU XLA flags before jax starts)
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-
-from cli import UsageError, parse_set, write_atomic  # noqa: E402
-from runfolders import PROTOCOL_DR, PROTOCOL_FILE  # noqa: E402
-from vtjax import checkpoint as ckpt  # noqa: E402
-from vtjax.agents import drqv2, make_config  # noqa: E402
-from vtjax.agents.config import VARIANTS  # noqa: E402
-from vtjax.train import (MULTI_SEED_LAYOUTS, TrainConfig, check_config, evaluation, make_multi_seed,  # noqa: E402
+from vtjax.cli import UsageError, parse_set, write_atomic
+from vtjax.runfolders import PROTOCOL_DR, PROTOCOL_FILE
+from vtjax import checkpoint as ckpt
+from vtjax.agents import drqv2, make_config
+from vtjax.agents.config import VARIANTS
+from vtjax.train import (MULTI_SEED_LAYOUTS, TrainConfig, check_config, evaluation, make_multi_seed,
                          make_train, replay_slots)
 
 RESOLVED = "resolved_config"  # config.json's TrainConfig as a dict ("config" would mark a run.py folder)
@@ -203,14 +200,14 @@ def protocol_of(p: argparse.ArgumentParser, run_dir: pathlib.Path, episodes: int
     try:
         record = json.loads((run_dir / "config.json").read_text())
         if not isinstance(record, dict) or not isinstance(record.get(RESOLVED), dict):
-            raise ValueError(f'no "{RESOLVED}" object (folders from before policy.npz existed have none)')
+            raise ValueError(f'no "{RESOLVED}" object (a folder written without a policy has none)')
         cfg = ckpt.config_from_dict(record[RESOLVED])
     except FileNotFoundError:
         p.error(f"{run_dir} is not a learning_curve.py run folder: no config.json")
     except (OSError, ValueError, TypeError) as e:
         p.error(f"cannot read {run_dir / 'config.json'}: {e}")
     if not (run_dir / ckpt.POLICY_FILE).is_file():
-        p.error(f"no policy file {run_dir / ckpt.POLICY_FILE} (folders from before policy.npz existed have none)")
+        p.error(f"no policy file {run_dir / ckpt.POLICY_FILE} (a folder written without a policy has none)")
     trainer = make_train(cfg)
     key = jax.random.key(cfg.seed)
     try:

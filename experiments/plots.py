@@ -30,17 +30,14 @@ import os
 import pathlib
 import sys
 
-HERE = pathlib.Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+import matplotlib
 
-import matplotlib  # noqa: E402
-
-matplotlib.use("Agg")
+matplotlib.use("Agg")  # before pyplot: no display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from cli import Parser, UsageError  # noqa: E402
-from runfolders import PAPER, PROTOCOL_LABELS, PROTOCOLS, TASK_LABELS, Run, find_runs, merge_seeds  # noqa: E402
+from vtjax.cli import Parser, UsageError  # noqa: E402
+from vtjax.runfolders import PAPER, PROTOCOL_LABELS, PROTOCOLS, TASK_LABELS, Run, find_runs, merge_seeds  # noqa: E402
 
 PROG = "plots.py"
 BANDS = ("minmax", "std")

@@ -22,19 +22,17 @@ import sys
 import tempfile
 import time
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+import vtjax  # before jax: it sets the CPU XLA flags
+import vtjax.envs.panda
+import jax
+import numpy as np
+from PIL import Image
 
-import vtjax  # noqa: E402  (import vtjax before jax: it sets the CPU XLA flags)
-import vtjax.envs.panda  # noqa: E402
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-from PIL import Image  # noqa: E402
+from vtjax.agents import make_config
+from vtjax.envs.scripted import scripted_policy
+from vtjax.train import TrainConfig, chunks_needed, make_train
 
-from vtjax.agents import make_config  # noqa: E402
-from vtjax.envs.scripted import scripted_policy  # noqa: E402
-from vtjax.train import TrainConfig, chunks_needed, make_train  # noqa: E402
-
-from cli import enable_compilation_cache  # noqa: E402
+from vtjax.cli import enable_compilation_cache
 
 
 def save_png(path: pathlib.Path, image: np.ndarray, scale: int = 4) -> None:

@@ -34,12 +34,11 @@ import shlex
 import subprocess
 import sys
 
-HERE = pathlib.Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+from vtjax.cli import Parser, UsageError, count, write_atomic
+from vtjax.runfolders import (COLUMN_BY_KEY, COLUMNS, EVALUATION_FILE, PAPER, PROTOCOL_LABELS, TASK_LABELS, Run,
+                              find_runs)
 
-from cli import Parser, UsageError, count, write_atomic  # noqa: E402
-from runfolders import (COLUMN_BY_KEY, COLUMNS, EVALUATION_FILE, PAPER, PROTOCOL_LABELS, TASK_LABELS, Run,  # noqa: E402
-                        find_runs)
+HERE = pathlib.Path(__file__).resolve().parent
 
 PROG = "table1.py"
 TASKS = ("tactile_reach", "door", "tactile_lift")

@@ -87,3 +87,10 @@ def test_the_library_imports_no_script_and_no_script_imports_another():
     for name in scripts:
         imported = {mod.split(".")[0] for mod, _ in _imports(experiments[name], top_level_only=False)}
         assert not imported & (scripts - {name}), (name, imported & scripts)
+
+
+def test_no_module_edits_sys_path():
+    # The scripts import the installed library and their own folder's modules; none adds to sys.path.
+    for path in [*(ROOT / "experiments").glob("*.py"), *_modules("vtjax").values()]:
+        calls = [ast.unparse(n.func) for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, ast.Call)]
+        assert not [c for c in calls if c.startswith("sys.path.")], path

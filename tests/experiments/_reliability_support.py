@@ -132,5 +132,17 @@ def fake_make_train(cfg):
     return FakeTrainer(cfg, jax.jit(init), train_chunk, jax.jit(evaluate), cfg.chunk_steps)
 
 
+def fake_make_multi_seed(trainer, seeds: int, layout: str = "chunks"):
+    """make_multi_seed's interface over the stand-in: its host-side chunk (with the fault hooks)
+    for each seed in turn, the states and summaries stacked."""
+    from vtjax.train import MultiSeedTrainer
+
+    def train_chunk(stacked):
+        outs = [trainer.train_chunk(jax.tree.map(lambda x: x[i], stacked)) for i in range(seeds)]
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+
+    return MultiSeedTrainer(trainer=trainer, seeds=seeds, init=None, train_chunk=train_chunk, evaluate=None)
+
+
 FAST = ["--chunk-steps", "20", "--eval-every", "40", "--eval-episodes", "3", "--image-size", "16", "--horizon", "10",
         "--checkpoint-every", "20", "--keep-checkpoints", "3", "--videos", "0"]

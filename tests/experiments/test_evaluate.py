@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from vtjax import videos
+
 from .conftest import EVAL_TINY, assert_usage_error, call, load_script, snapshot
 
 evaluate = load_script("evaluate")
@@ -72,6 +74,8 @@ def test_videos_show_an_evaluated_episode(evaluated_run):
     assert video["return"] == pytest.approx(record["protocols"]["same"]["per_episode"]["return"][0], abs=1e-4)
     path = folder / video["path"]
     assert path.parent == folder / "videos" and path.suffix == ".gif"
+    if videos.has_mp4():  # the mp4 of the same episode beside it
+        assert video["mp4"] == video["path"].removesuffix(".gif") + ".mp4" and (folder / video["mp4"]).stat().st_size
     with Image.open(path) as gif:
         assert gif.format == "GIF" and gif.n_frames == HORIZON + 1
         width, height = gif.size

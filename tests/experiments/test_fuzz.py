@@ -397,6 +397,7 @@ def fake_runs(tmp_path_factory):
 @pytest.fixture
 def fake(monkeypatch):
     monkeypatch.setattr(run, "make_train", support.fake_make_train)
+    monkeypatch.setattr(run, "make_multi_seed", support.fake_make_multi_seed)
 
 
 def _copy(src: pathlib.Path, tmp_path: pathlib.Path) -> pathlib.Path:

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from vtjax import checkpoint as ckpt
+from vtjax.runfolders import read_run
 from vtjax.train import make_train
 
 from .conftest import ROOT, assert_usage_error, call, load_script
@@ -82,7 +83,6 @@ def test_the_saved_policy_replays_the_last_evaluation(curve_run):
 def test_the_results_layout_reads_a_new_folder_like_an_old_one(curve_run, tmp_path):
     """A new folder (with --horizon / --image-size / --set in its config.json) is a results-layout
     run; the older results folders, written without those flags, still read with the defaults."""
-    from runfolders import read_run  # noqa: PLC0415  (experiments/ is on sys.path via load_script)
 
     new = read_run(curve_run)
     assert new.layout == "results" and new.horizon == 10 and new.seeds == (0,)
@@ -109,7 +109,6 @@ def test_protocol_of_a_folder_equals_the_protocol_the_run_wrote(lc, curve_run, t
         assert redone[name]["contacts"] == written[name]["contacts"]
         assert redone[name]["success"] == written[name]["success"]
     # and the folder then reads as a run with Same / DR rows
-    from runfolders import read_run  # noqa: PLC0415
 
     assert set(read_run(again).evaluation["protocols"]) == {"same", "dr_dynamics", "dr_visual"}
 

@@ -33,7 +33,7 @@ import numpy as np
 import pytest
 
 from vtjax import checkpoint as ckpt
-
+from vtjax import loop
 
 
 def _load_support():
@@ -79,6 +79,7 @@ def error_lines(err: str) -> list[str]:
 @pytest.fixture
 def fake(monkeypatch):
     monkeypatch.setattr(run, "make_train", support.fake_make_train)
+    monkeypatch.setattr(run, "make_multi_seed", support.fake_make_multi_seed)
     support.FAULTS.clear()
     yield support.FAULTS
     support.FAULTS.clear()
@@ -173,21 +174,21 @@ def test_nan_guard_names_a_non_finite_evaluation(fake, capsys, tmp_path):
 # ---------------------------------------------------------------------- metrics files and TensorBoard
 
 def test_truncate_keeps_each_step_once_and_rebuilds_the_csv(tmp_path):
-    m = run.Metrics(tmp_path)
+    m = loop.Metrics(tmp_path)
     m.truncate(0)
     for step in (20, 40, 60):
-        m.append({"step": step, "time": 0.0, "loss": step / 10, **dict.fromkeys(run.Metrics.EVAL)})
+        m.append({"step": step, "time": 0.0, "loss": step / 10, **dict.fromkeys(loop.Metrics.EVAL)})
     # What kills leave behind: a duplicate, a line cut short, rows past the checkpoint, a CSV
     # that lost its tail, and a CSV header of another layout.
     with (tmp_path / "metrics.jsonl").open("a") as f:
         f.write(json.dumps({"step": 40, "loss": 99.0}) + "\n" + '{"step": 80, "lo')
     (tmp_path / "metrics.csv").write_text("bogus,header\n1,2\n")
-    kept = run.Metrics(tmp_path).truncate(60)
+    kept = loop.Metrics(tmp_path).truncate(60)
     assert [r["step"] for r in kept] == [20, 40, 60] and kept[1]["loss"] == 4.0
     jsonl, csv_rows = support.rows(tmp_path)
     assert jsonl == kept and [int(r["step"]) for r in csv_rows] == [20, 40, 60]
     assert list(csv_rows[0])[:2] == ["step", "time"] and float(csv_rows[2]["loss"]) == 6.0
-    assert run.Metrics(tmp_path).truncate(0) == [] and not (tmp_path / "metrics.csv").exists()
+    assert loop.Metrics(tmp_path).truncate(0) == [] and not (tmp_path / "metrics.csv").exists()
 
 
 def read_events(folder: pathlib.Path) -> list:
@@ -276,21 +277,21 @@ def _buffer_template(capacity: int, num_envs: int = 2):
 def test_memory_check_uses_the_devices_allocator_limit_and_names_both_numbers():
     template, per = _buffer_template(10_000)
     cfg = run.resolve_config(run.build_parser().parse_args(["--num-envs", "2", "--set", "replay_capacity=10000"]))
-    needed = run._nbytes(template)
+    needed = loop.nbytes(template)
     assert needed == per * 10_000 + 4 * 2  # the slots plus the written counters
-    est = run.check_memory(template, cfg, device=_Device({"bytes_limit": needed + 10, "bytes_in_use": 0}))
+    est = loop.check_memory(template, cfg, device=_Device({"bytes_limit": needed + 10, "bytes_in_use": 0}))
     assert est["replay"] == per * 10_000 and est["available"] == needed + 10
     with pytest.raises(run.UsageError) as e:
-        run.check_memory(template, cfg, device=_Device({"bytes_limit": 10**6, "bytes_in_use": 4000}))
+        loop.check_memory(template, cfg, device=_Device({"bytes_limit": 10**6, "bytes_in_use": 4000}))
     msg = str(e.value)
     assert f"{per * 10_000:,} bytes" in msg and f"{per:,} bytes per transition x 10,000 transitions" in msg
     assert f"{10**6 - 4000:,} bytes" in msg and "cuda:0 (memory_stats)" in msg and "replay_capacity" in msg
     # A device without memory_stats is not checked (the estimate says why).
-    assert run.check_memory(template, cfg, device=_Device(None))["available"] is None
+    assert loop.check_memory(template, cfg, device=_Device(None))["available"] is None
 
 
 def test_host_memory_comes_from_proc_meminfo():
-    available, source = run._available_memory(jax.devices("cpu")[0])
+    available, source = loop.available_memory(jax.devices("cpu")[0])
     for line in pathlib.Path("/proc/meminfo").read_text().splitlines():
         if line.startswith("MemAvailable:"):
             expected = int(line.split()[1]) * 1024
@@ -568,7 +569,7 @@ def test_videos_that_fail_cost_only_the_videos(fake, capsys, tmp_path, monkeypat
     def no_disk(*args, **kwargs):
         raise OSError("No space left on device")
 
-    monkeypatch.setattr(run, "_write_videos", no_disk)
+    monkeypatch.setattr(loop, "write_videos", no_disk)
     out = tmp_path / "r"
     rc, err = call([*FAST, "--steps", "40", "--videos", "1", "--out", str(out)], capsys)
     assert rc == 0, err

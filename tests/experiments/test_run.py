@@ -22,6 +22,8 @@ import pytest
 from PIL import Image
 
 from vtjax import checkpoint as ckpt
+from vtjax import loop
+from vtjax import videos
 from vtjax.agents.config import VARIANTS
 
 from .conftest import TINY
@@ -309,7 +311,9 @@ def test_run_writes_gifs_of_the_final_evaluation(tiny_run):
     folder, err = tiny_run
     final = json.loads((folder / "eval.json").read_text())
     assert [v["path"] for v in final["videos"]] == ["videos/final_step40_ep0.gif"]
-    assert sorted(p.name for p in (folder / "videos").iterdir()) == ["final_step40_ep0.gif"]
+    mp4 = ["final_step40_ep0.mp4"] if videos.has_mp4() else []
+    assert [v.get("mp4") for v in final["videos"]] == ([f"videos/{m}" for m in mp4] or [None])
+    assert sorted(p.name for p in (folder / "videos").iterdir()) == ["final_step40_ep0.gif", *mp4]
     for v in final["videos"]:
         with Image.open(folder / v["path"]) as gif:
             assert gif.n_frames == 11  # the reset frame and the 10 control steps
@@ -341,10 +345,10 @@ def test_run_keeps_the_newest_checkpoints_and_reports_compile(tiny_run):
 def test_eta_counts_the_chunks_and_evaluations_left():
     # 1,000 steps left at 100 per chunk (10 chunks of 2 s) and evaluations every 500 steps plus
     # the final one (3 of 5 s).
-    assert run._eta(1000, 100, 2.0, 500, 5.0) == pytest.approx(35.0)
-    assert run._eta(150, 100, 2.0, 500, 5.0) == pytest.approx(2 * 2.0 + 5.0)
-    assert run._eta(0, 100, 2.0, 500, 5.0) == 0.0
-    assert (run._format_s(65), run._format_s(3725), run._format_s(59.6)) == ("1:05", "1:02:05", "1:00")
+    assert loop.eta(1000, 100, 2.0, 500, 5.0) == pytest.approx(35.0)
+    assert loop.eta(150, 100, 2.0, 500, 5.0) == pytest.approx(2 * 2.0 + 5.0)
+    assert loop.eta(0, 100, 2.0, 500, 5.0) == 0.0
+    assert (loop.format_s(65), loop.format_s(3725), loop.format_s(59.6)) == ("1:05", "1:02:05", "1:00")
 
 
 def test_load_agent_restores_the_newest_agent(tiny_run):
@@ -473,10 +477,11 @@ def test_evaluates_and_checkpoints_on_crossing_their_period_and_at_the_end(fake,
         assert c.steps() == [60, 100]
 
 
-def test_several_seeds_train_one_after_another_in_seed_folders(fake, capsys, tmp_path):
+def test_several_seeds_train_in_one_program_in_seed_folders(fake, capsys, tmp_path):
     out = tmp_path / "r"
     rc, err = call([*FAST, "--steps", "40", "--seeds", "0,3", "--out", str(out)], capsys)
     assert rc == 0, err
+    assert "agent steps per chunk for each of 2 seeds" in err  # one program, not a loop over seeds
     assert json.loads((out / "config.json").read_text())["seeds"] == [0, 3]
     finals = {}
     for seed in (0, 3):
@@ -491,6 +496,12 @@ def test_several_seeds_train_one_after_another_in_seed_folders(fake, capsys, tmp
     assert summary["return_mean"] == pytest.approx(np.mean([f["return_mean"] for f in finals.values()]))
     with pytest.raises(ckpt.CheckpointError, match="seed_0"):
         ckpt.load_agent(out)
+    # Each seed computes what it computes alone (the "chunks" layout).
+    alone = tmp_path / "alone"
+    assert call([*FAST, "--steps", "40", "--seeds", "3,", "--out", str(alone)], capsys)[0] == 0
+    one = json.loads((alone / "eval.json").read_text())
+    assert one["per_episode"] == finals[3]["per_episode"]
+    assert [r["critic_loss"] for r in _rows(alone)[0]] == [r["critic_loss"] for r in _rows(out / "seed_3")[0]]
 
 
 def test_resume_of_several_seeds_continues_each_and_starts_missing_ones(fake, capsys, tmp_path):

@@ -145,7 +145,7 @@ def test_results_folders_of_several_seeds_form_one_run(tmp_path):
     long = list(csv.DictReader((tmp_path / "t_long.csv").open()))
     assert {r["seeds"] for r in long if r["evaluation"] == "training" and r["column"] == "vtp_mp"} == {"2"}
 
-    # A folder from before --protocol-episodes (no such key, no protocol.json) is the same
+    # A folder without --protocol-episodes (no such key, no protocol.json) is the same
     # experiment: it joins the Training row, and the Same row comes from the best seed that has
     # a protocol.json, which the note says.
     old = root / "mp_drqv2_seed2"

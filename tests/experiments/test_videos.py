@@ -1,4 +1,4 @@
-"""experiments/videos.py: frame layout, GIF and mp4 writing (no JAX compilation)."""
+"""vtjax.videos: frame layout, GIF and mp4 writing (no JAX compilation)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from .conftest import load_script
-
-videos = load_script("videos")
+from vtjax import videos
 
 
 def test_frame_puts_the_camera_beside_each_pad_scaled_up():

@@ -9,7 +9,8 @@ the GIFs show the first n episodes of that evaluation. Each GIF frame holds the 
 image (what the agent sees, or a render at `camera_size`) and one imprint per tactile pad
 (inferno colour map: black = no contact, yellow = the full 4 mm membrane), every image
 scaled up with nearest-neighbour pixels, under a caption with the step, the return so far
-and the contact flag. Used by `experiments/evaluate.py --videos N` and `experiments/run.py --videos N`.
+and the contact flag. Used by `experiments/evaluate.py --videos N` and `experiments/run.py --videos N`,
+which write an mp4 beside each GIF where imageio-ffmpeg is installed.
 
 `write_mp4` / `write_mp4s` write the same episodes as H.264 mp4 (imageio-ffmpeg, which ships
 its own ffmpeg), each frame `vtjax.render.notebook_frame`'s camera | imprint heat map(s) |
@@ -19,21 +20,18 @@ writes both formats side by side.
 
 from __future__ import annotations
 
+import importlib.util
 import pathlib
-import sys
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import vtjax  # noqa: E402,F401  (sets CPU XLA flags before jax starts)
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from vtjax import render  # noqa: E402
-from vtjax.render import layout  # noqa: E402
-from vtjax.agents import drqv2, frame_stack  # noqa: E402
-from vtjax.envs import panda  # noqa: E402
-from vtjax.train import env_frame  # noqa: E402
+from vtjax import render
+from vtjax.render import layout
+from vtjax.agents import drqv2, frame_stack
+from vtjax.envs import panda
+from vtjax.train import env_frame
 
 TARGET_HEIGHT = 192  # pixels of each image in the GIF, at least (integer upscaling)
 CAPTION_H = 14
@@ -234,14 +232,23 @@ def write_mp4s(frames: dict, folder: str | pathlib.Path, prefix: str = "episode"
             for i in range(np.asarray(frames["camera"]).shape[0])]
 
 
-def write_video_records(frames: dict, root: str | pathlib.Path, folder: str, prefix: str) -> list[dict]:
-    """`write_gif_records` plus each episode's mp4 beside its GIF ("mp4": the path relative to root)."""
+def has_mp4() -> bool:
+    """Whether mp4s can be written: imageio-ffmpeg (the `video` extra) is installed."""
+    return importlib.util.find_spec("imageio_ffmpeg") is not None
+
+
+def write_video_records(frames: dict, root: str | pathlib.Path, folder: str, prefix: str,
+                        mp4: bool = True) -> list[dict]:
+    """`write_gif_records` plus, with `mp4`, each episode's mp4 beside its GIF ("mp4": the path
+    relative to root)."""
     records = write_gif_records(frames, root, folder, prefix)
+    if not mp4:
+        return records
     root = pathlib.Path(root)
     for record, path in zip(records, write_mp4s(frames, root / folder, prefix=prefix)):
         record["mp4"] = str(path.relative_to(root))
     return records
 
 
-__all__ = ["compose_frame", "mp4_frames", "rollout_frames", "write_gif", "write_gif_records", "write_gifs",
+__all__ = ["compose_frame", "has_mp4", "mp4_frames", "rollout_frames", "write_gif", "write_gif_records", "write_gifs",
            "write_mp4", "write_mp4s", "write_video_records"]

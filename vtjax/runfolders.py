@@ -34,9 +34,10 @@ import math
 import pathlib
 
 CONFIG_FILE, EVALUATION_FILE, EVAL_FILE = "config.json", "evaluation.json", "eval.json"
+METRICS_CSV, METRICS_JSONL = "metrics.csv", "metrics.jsonl"  # one row per chunk
 PROTOCOL_FILE = "protocol.json"  # learning_curve.py: the final agent under each protocol
-VIDEO_DIR = "videos"  # GIFs: run.py's final evaluation, evaluate.py --videos
-# learning_curve.py's defaults, which its folders from before --horizon / --image-size existed used
+VIDEO_DIR = "videos"  # GIFs and mp4s: run.py's final evaluation, evaluate.py --videos
+# learning_curve.py's defaults: what a results folder whose config.json names no horizon / image size used
 RESULTS_HORIZON, RESULTS_IMAGE_SIZE = 500, 84
 VTP = ("camera", "tactile", "proprio")
 VP = ("camera", "proprio")
@@ -387,8 +388,8 @@ def find_runs(root: str | pathlib.Path, merge: bool = True) -> list[Run]:
 
 def _same_experiment(run: Run) -> tuple:
     """What makes two seed folders one experiment: everything that shapes training and its
-    evaluations. Not --protocol-episodes: it only sets the final agent's protocol.json, and
-    folders from before it existed have neither it nor protocol.json."""
+    evaluations. Not --protocol-episodes: it only sets the final agent's protocol.json, and a
+    folder may record neither it nor protocol.json."""
     cfg = run.config
     return (run.task, run.variant, run.sensors, run.train_dr, run.steps, run.horizon,
             cfg.get("image_size", RESULTS_IMAGE_SIZE), tuple(cfg.get("set") or ()),

@@ -1,0 +1,635 @@
+"""The training loop of a run folder, shared by the command-line scripts.
+
+    trainer = make_train(cfg)
+    final = train_run(trainer, cfg, run_dir, RunOptions(checkpoint_every=10_000, keep=3, command=[]),
+                      resume=False)
+
+`train_run` trains one seed in `run_dir`: a compiled chunk, then the NaN guard, an evaluation
+when one is due, a metrics row (metrics.jsonl + metrics.csv, TensorBoard when tensorboardX
+imports), a checkpoint when one is due, then the stop flag (SIGINT/SIGTERM finish the chunk
+and save). Ahead of it, `check_memory` refuses a train state that cannot fit the device
+before anything is allocated, and `compile_all` compiles the chunk and the evaluation at once.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import pathlib
+import signal
+import sys
+import threading
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from vtjax import checkpoint as ckpt
+from vtjax.agents import replay as replay_lib
+from vtjax.cli import UsageError, write_json
+from vtjax.runfolders import EVAL_FILE, METRICS_CSV, METRICS_JSONL, VIDEO_DIR
+from vtjax.train import TrainConfig, episode_keys
+
+
+def log(message: str) -> None:
+    """A line on stderr that does not break a progress bar."""
+    tqdm.write(message, file=sys.stderr)
+
+
+def _clean(value):
+    """A JSON-safe scalar: numpy/JAX scalars as floats or ints, NaN and inf as None."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+TB_DIR = "tb"
+
+
+def _import_tensorboardx():
+    """tensorboardX (a dependency), or the reason it cannot be imported.
+
+    tensorboardX imports torch, when present, only to accept torch tensors; torch takes seconds
+    to import and a broken torch install fails the import, so it is hidden while tensorboardX
+    loads (unless torch is already imported)."""
+    if "tensorboardX" in sys.modules:
+        return sys.modules["tensorboardX"], None
+    hide = "torch" not in sys.modules
+    if hide:
+        sys.modules["torch"] = None  # `import torch` raises ImportError, which tensorboardX handles
+    try:
+        import tensorboardX
+        return tensorboardX, None
+    except Exception as e:  # a missing or broken install: the run goes on without event files
+        return None, f"{type(e).__name__}: {e}"
+    finally:
+        if hide and sys.modules.get("torch", 0) is None:
+            del sys.modules["torch"]
+
+
+def tb_status() -> str:
+    module, error = _import_tensorboardx()
+    return f"{TB_DIR}/ via tensorboardX {module.__version__}" if module else f"skipped: tensorboardX: {error}"
+
+
+def _tensorboard_writer(run_dir: pathlib.Path, purge_step: int | None = None):
+    """A tensorboardX SummaryWriter on run_dir/tb (None if tensorboardX cannot be imported).
+
+    On a resume from step S, `purge_step` = S + 1 makes TensorBoard drop the events that an
+    interrupted process wrote past the checkpoint, as the metrics files drop their rows."""
+    module, _ = _import_tensorboardx()
+    if module is None:
+        return None
+    # Event file names carry whole seconds; the suffix (nanoseconds within that second) keeps
+    # two writers of the same second (a quick resume) apart and in order.
+    return module.SummaryWriter(str(run_dir / TB_DIR), purge_step=purge_step, flush_secs=30,
+                                filename_suffix=f".{time.time_ns() % 10**9:09d}")
+
+
+class Metrics:
+    """metrics.csv and metrics.jsonl of a run folder: one row per chunk, appended and flushed.
+
+    metrics.jsonl is the record; `truncate` (at every start) rewrites both files from its rows
+    up to the checkpoint the run starts from, so rows of an interrupted process past its last
+    checkpoint, a line cut short by a kill, or a CSV left behind the JSONL all disappear, and
+    every step is in each file exactly once."""
+
+    FIRST = ("step", "time", "wall_s", "chunk_s", "env_steps_per_s", "updates_per_s", "compile_s")
+    EVAL = ("eval_return_mean", "eval_return_std", "eval_success_rate", "eval_contacts_mean", "eval_s")
+    TIMING = ("time", "wall_s", "chunk_s", "env_steps_per_s", "updates_per_s", "compile_s", "eval_s")
+
+    def __init__(self, run_dir: pathlib.Path):
+        self.csv_path, self.jsonl_path = run_dir / METRICS_CSV, run_dir / METRICS_JSONL
+        self.columns: list[str] | None = None
+
+    @classmethod
+    def columns_of(cls, row: dict) -> list[str]:
+        """The CSV columns: a function of the first row only, so a rewrite gives the same header."""
+        rest = sorted(k for k in row if k not in cls.FIRST and k not in cls.EVAL)
+        return [*cls.FIRST, *rest, *cls.EVAL]
+
+    def rows(self) -> list[dict]:
+        if not self.jsonl_path.exists():
+            return []
+        out = []
+        for line in self.jsonl_path.read_text().splitlines():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue  # a line cut short by a crash
+        return out
+
+    def truncate(self, step: int) -> list[dict]:
+        """Keeps the rows up to `step` (the checkpoint a run starts from), one per step, in both
+        files (each replaced atomically); returns them."""
+        kept, seen = [], set()
+        for r in self.rows():
+            if (isinstance(r, dict) and isinstance(r.get("step"), int) and not isinstance(r["step"], bool)
+                    and r["step"] <= step and r["step"] not in seen and (not kept or r["step"] > kept[-1]["step"])):
+                kept.append(r)
+                seen.add(r["step"])
+        tmp = self.jsonl_path.with_name(self.jsonl_path.name + ".tmp")
+        tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
+        os.replace(tmp, self.jsonl_path)
+        self.columns = self.columns_of(kept[0]) if kept else None
+        if self.columns:
+            buf = io.StringIO()
+            writer = csv.DictWriter(buf, self.columns, extrasaction="ignore")
+            writer.writeheader()
+            for r in kept:
+                writer.writerow({k: "" if r.get(k) is None else r[k] for k in self.columns})
+            tmp = self.csv_path.with_name(self.csv_path.name + ".tmp")
+            tmp.write_text(buf.getvalue())
+            os.replace(tmp, self.csv_path)
+        elif self.csv_path.exists():
+            self.csv_path.unlink()
+        return kept
+
+    def append(self, row: dict) -> None:
+        with self.jsonl_path.open("a") as f:
+            f.write(json.dumps(row, allow_nan=False) + "\n")
+        new = self.columns is None
+        if new:
+            self.columns = self.columns_of(row)
+        with self.csv_path.open("a", newline="") as f:
+            writer = csv.DictWriter(f, self.columns, extrasaction="ignore")
+            if new:
+                writer.writeheader()
+            writer.writerow({k: "" if row.get(k) is None else row[k] for k in self.columns})
+
+
+def _crossed(prev: int, now: int, every: int) -> bool:
+    return now // every > prev // every
+
+
+def compile_all(jobs: dict) -> tuple[dict, dict, float]:
+    """Ahead-of-time compiles {name: (jitted fn, args)}: ({name: callable}, {name: s}, wall s).
+
+    Lowering (tracing) runs here one after another; the XLA compilations run in threads at
+    once, since XLA compiles with the GIL released. A function without `.lower` is returned
+    as is, and its first call will include its compilation.
+    """
+    t0 = time.perf_counter()
+    lowered = {name: fn.lower(*args) if hasattr(fn, "lower") else fn for name, (fn, args) in jobs.items()}
+
+    def compile_one(item):
+        name, low = item
+        t = time.perf_counter()
+        out = low.compile() if hasattr(low, "compile") else low
+        return name, out, time.perf_counter() - t
+
+    with concurrent.futures.ThreadPoolExecutor(len(jobs)) as pool:
+        results = list(pool.map(compile_one, lowered.items()))
+    return {n: f for n, f, _ in results}, {n: t for n, _, t in results}, time.perf_counter() - t0
+
+
+def eta(remaining: int, per_chunk: int, chunk_s: float, eval_every: int, eval_s: float) -> float:
+    """Seconds to train `remaining` agent steps: chunks at the recent chunk time, plus evaluations."""
+    if remaining <= 0:
+        return 0.0
+    return math.ceil(remaining / per_chunk) * chunk_s + (remaining // eval_every + 1) * eval_s
+
+
+def format_s(seconds: float) -> str:
+    seconds = int(round(seconds))
+    h, rem = divmod(seconds, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+def _eval_summary(result: dict) -> dict:
+    ret = np.asarray(result["return"], np.float64)
+    return {"eval_return_mean": float(ret.mean()), "eval_return_std": float(ret.std()),
+            "eval_success_rate": float(np.mean(np.asarray(result["success"], np.float64))),
+            "eval_contacts_mean": float(np.mean(np.asarray(result["contacts"], np.float64)))}
+
+
+def _summary_row(summary: dict) -> dict:
+    out = {}
+    no_updates = float(summary.get("updates", 1.0)) == 0.0
+    no_episodes = float(summary.get("train_episodes", 1.0)) == 0.0
+    per_update = {"updates", "train_episodes", "train_reward_mean", "train_contact_rate"}
+    for key, value in summary.items():
+        value = _clean(np.asarray(value).item())
+        if key.startswith("train_episode_") and no_episodes:
+            value = None  # no episode ended in this chunk: a mean over nothing
+        elif no_updates and key not in per_update and not key.startswith("train_"):
+            value = None  # losses of a chunk of seed frames only
+        out[key] = value
+    return out
+
+
+@dataclasses.dataclass
+class RunOptions:
+    checkpoint_every: int
+    keep: int
+    command: list[str]
+    videos: int = 0  # episodes of the final evaluation written as videos to <run>/videos/
+    seed_layout: str = "chunks"  # how several seeds share one program (vtjax.train.MULTI_SEED_LAYOUTS)
+
+
+def checkpoint_steps(run_dir: pathlib.Path) -> list[int]:
+    """Complete checkpoint steps of a run folder ([] without a checkpoint folder)."""
+    if not (run_dir / ckpt.CHECKPOINT_DIR).is_dir():
+        return []
+    with ckpt.Checkpoints(run_dir / ckpt.CHECKPOINT_DIR, create=False) as c:
+        return c.steps()
+
+
+def finished(run_dir: pathlib.Path, steps: int) -> dict | None:
+    """The final evaluation of a seed that already reached `steps` (its eval.json at its newest
+    checkpoint), else None."""
+    try:
+        final = json.loads((run_dir / EVAL_FILE).read_text())
+        with ckpt.Checkpoints(run_dir / ckpt.CHECKPOINT_DIR, create=False) as c:
+            latest = c.latest_step()
+    except (OSError, json.JSONDecodeError, ckpt.CheckpointError):
+        return None
+    ok = isinstance(final, dict) and latest is not None and final.get("step") == latest and latest >= steps
+    return final if ok else None
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM: the loop finishes its chunk, saves a checkpoint and stops.
+
+    The handler only records the signal (and writes one line with os.write, which is safe in
+    a handler); a second signal raises KeyboardInterrupt: stop at once, without a checkpoint.
+    """
+
+    def __init__(self, prog: str = "vtjax"):
+        self.signum: int | None = None
+        self.prog = prog  # the name the notice starts with
+
+    def handler(self, signum, frame):
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+        name = signal.Signals(signum).name
+        try:
+            os.write(2, f"\n{self.prog}: {name} received: finishing the current chunk, then saving a checkpoint "
+                        f"(send it again to stop at once)\n".encode())
+        except OSError:
+            pass
+
+    def install(self) -> dict:
+        """Installs the handler for SIGINT and SIGTERM (main thread only); returns the old ones."""
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+        old = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, self.handler)
+        return old
+
+
+class Stopped(Exception):
+    """A signal stopped the run after a checkpoint (exit status 128 + signum)."""
+
+    def __init__(self, signum: int, step: int | None, checkpoint: pathlib.Path | None):
+        super().__init__(signal.Signals(signum).name)
+        self.signum, self.step, self.checkpoint = signum, step, checkpoint
+        self.out: pathlib.Path | None = None  # the folder --resume takes, set by _run
+
+
+class NonFinite(Exception):
+    """The NaN guard stopped the run (exit status 3)."""
+
+
+def _float_leaves(tree) -> tuple[list[str], list]:
+    """(names, arrays) of the floating-point leaves of `tree`, names as "agent.params[...]"."""
+    names, leaves = [], []
+    for path, x in jax.tree_util.tree_leaves_with_path(tree):
+        if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating):
+            names.append("agent" + jax.tree_util.keystr(path))
+            leaves.append(x)
+    return names, leaves
+
+
+@jax.jit
+def _all_finite(leaves: list) -> jax.Array:
+    """bool[len(leaves)]: every value of each leaf is finite."""
+    return jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]) if leaves else jnp.ones((0,), bool)
+
+
+def _nonfinite_quantity(summary: dict, agent) -> str | None:
+    """What is not finite after a chunk (None if all is): a loss or other summary value, the
+    observations and rewards (the chunk's nonfinite_obs count), or an agent leaf."""
+    count = summary.get("nonfinite_obs")
+    if count is not None and float(np.asarray(count)) > 0:
+        return f"observations or rewards ({int(float(np.asarray(count)))} non-finite values during the chunk)"
+    for key, value in summary.items():
+        a = np.asarray(value)
+        if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
+            return f"{key} ({a.item() if a.size == 1 else 'non-finite entries'})"
+    names, leaves = _float_leaves(agent)
+    if leaves:
+        ok = np.asarray(jax.device_get(_all_finite(leaves)))
+        bad = [n for n, good in zip(names, ok) if not good]
+        if bad:
+            more = f" and {len(bad) - 1} more" if len(bad) > 1 else ""
+            return f"parameters: {bad[0]}{more}"
+    return None
+
+
+def _slice(tree, i: int):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def _stack(trees: list):
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def train_run(trainer, cfg: TrainConfig, run_dirs: dict, opts: RunOptions, resume: dict, multi=None,
+              position: str = "", on_start=lambda seed: None, template=None, stop: StopFlag | None = None) -> dict:
+    """Trains the seeds of `run_dirs` ({seed: run folder}) to cfg.steps, together, and returns
+    {seed: final evaluation (eval.json)}.
+
+    One seed runs `trainer.train_chunk`; several run `multi.train_chunk` (a
+    `vtjax.train.make_multi_seed` program of that many seeds, in `run_dirs`' order): every
+    leaf of the state gains a seed axis, and the seeds advance in lockstep. Each seed keeps its
+    own folder: metrics, TensorBoard events, checkpoints (its slice of the state), eval.json.
+
+    `resume[seed]`: restore that seed's newest checkpoint first (CheckpointError if it cannot);
+    the seeds must then start from one step. No file of a folder is touched until every state is
+    ready; `on_start(seed)` runs for each seed then, before any file of the run is written.
+    `template`: one seed's train state shapes (``jax.eval_shape(trainer.init, key)``; computed if
+    None). `stop`: a StopFlag; once set, the run saves every seed's checkpoint after its chunk
+    and raises Stopped. Non-finite values after a chunk raise NonFinite, with that chunk neither
+    logged nor saved. With `opts.videos` > 0, the first `opts.videos` episodes of each seed's
+    final evaluation are replayed in the trainer's evaluation env and written to its videos/.
+    """
+    seeds = list(run_dirs)
+    if (multi is None) != (len(seeds) == 1) or (multi is not None and multi.seeds != len(seeds)):
+        raise ValueError(f"{len(seeds)} seeds need a multi-seed program of as many seeds, got {multi}")
+    one = multi is None
+    t_start = time.perf_counter()
+    keys = {s: jax.random.split(jax.random.key(s)) for s in seeds}  # (init, eval) per seed
+    stop = stop or StopFlag()
+    states, wall0 = {}, 0.0
+    metas = {}
+    for s in seeds:
+        if resume[s]:
+            if template is None:
+                template = jax.eval_shape(trainer.init, keys[s][0])
+            with ckpt.Checkpoints(run_dirs[s] / ckpt.CHECKPOINT_DIR, create=False) as c:
+                states[s], metas[s] = c.restore(template)
+        else:
+            states[s] = trainer.init(keys[s][0])
+    starts = {s: int(states[s].step) for s in seeds}
+    if len(set(starts.values())) > 1:
+        raise ValueError(f"seeds trained together must start from one step, got {starts}")
+    for s in seeds:
+        on_start(s)
+    metrics = {s: Metrics(run_dirs[s]) for s in seeds}
+    for s in seeds:
+        kept = metrics[s].truncate(int(metas[s]["step"]) if s in metas else 0)
+        if s in metas:
+            wall0 = max(wall0, float(metas[s].get("wall_s", kept[-1]["wall_s"] if kept else 0.0)))
+            log(f"{position}resumed {run_dirs[s]} at step {starts[s]} ({time.perf_counter() - t_start:.1f} s)")
+    ts = states[seeds[0]] if one else _stack([states[s] for s in seeds])
+    del states
+    # Committed like a restored state, so a fresh run and its resume compile the same
+    # program (commitment changes the lowered HLO, hence the compilation cache key).
+    ts = jax.block_until_ready(jax.device_put(ts, jax.tree.map(lambda x: x.sharding, ts)))
+    if len(metas) < len(seeds):
+        log(f"{position}initialised in {time.perf_counter() - t_start:.1f} s")
+    seed_state = (lambda ts, j: ts) if one else _slice  # noqa: E731
+    ckpts = {s: ckpt.Checkpoints(run_dirs[s] / ckpt.CHECKPOINT_DIR, keep=opts.keep, cleanup_tmp=True) for s in seeds}
+    step = starts[seeds[0]]
+    state_gb = sum(x.nbytes for x in jax.tree.leaves(ts)) / 1e9
+    buffer = getattr(ts, "buffer", None)
+    replay_gb = sum(x.nbytes for x in jax.tree.leaves(buffer)) / 1e9
+    slots = f"{buffer.reward.size // len(seeds):,} transitions per seed, " if buffer is not None else ""
+    log(f"{position}train state {state_gb:.2f} GB (replay {slots}{replay_gb:.2f} GB: agent.replay_capacity "
+        f"{cfg.agent.replay_capacity:,} or what {cfg.steps:,} steps write, whichever is less), about what "
+        f"{'each checkpoint writes' if one else 'the checkpoints write together'} before compression")
+    wall = lambda: wall0 + time.perf_counter() - t_start  # noqa: E731
+
+    agent0 = seed_state(ts, 0).agent
+    fns, compile_s, compile_wall = compile_all({
+        "train_chunk": ((trainer if one else multi).train_chunk, (ts,)),
+        "evaluate": (trainer.evaluate, (agent0, keys[seeds[0]][1]))})
+    del agent0
+    chunk_fn, eval_fn = fns["train_chunk"], fns["evaluate"]
+    per_chunk = trainer.iterations_per_chunk * cfg.num_envs
+    log(f"{position}compiled in {compile_wall:.1f} s (train_chunk {compile_s['train_chunk']:.1f} s, evaluate "
+        f"{compile_s['evaluate']:.1f} s, in parallel); {per_chunk} agent steps per chunk"
+        + ("" if one else f" for each of {len(seeds)} seeds"))
+    writers = {s: _tensorboard_writer(run_dirs[s], purge_step=step + 1 if s in metas else None) for s in seeds}
+    label = {s: position if one else f"{position}seed {s}: " for s in seeds}
+
+    def evaluate(j: int, at: int):
+        t0 = time.perf_counter()
+        s = seeds[j]
+        result = jax.device_get(eval_fn(seed_state(ts, j).agent, jax.random.fold_in(keys[s][1], at)))
+        return result, time.perf_counter() - t0
+
+    def save_all(at: int, wall_s: float):
+        for j, s in enumerate(seeds):
+            ckpts[s].save(at, seed_state(ts, j), meta={"wall_s": wall_s, "seed": s})
+
+    def stop_here(at: int, wall_s: float):
+        """Saves every seed's state (a no-op where step `at` is saved already) and raises Stopped."""
+        save_all(at, wall_s)
+        raise Stopped(stop.signum, at, run_dirs[seeds[0]] / ckpt.CHECKPOINT_DIR / str(at))
+
+    last_eval, last_result = {}, {}
+    # On a terminal a tqdm bar (its ETA from the measured chunk rate: compilation is already
+    # done); in a log file only the evaluation lines, each with its own ETA.
+    names = f"seed {seeds[0]}" if one else f"seeds {','.join(map(str, seeds))}"
+    bar = tqdm(total=cfg.steps, initial=min(step, cfg.steps), unit="step", dynamic_ncols=True, smoothing=0.1,
+               desc=f"{position}{cfg.task} {cfg.agent.variant} {names}", file=sys.stderr,
+               disable=not sys.stderr.isatty())
+    start_step = step
+    # Seconds of the last chunks, without evaluation; only chunks with updates once there are
+    # some, since seed-frame chunks (no updates) run many times faster.
+    recent, recent_updating = collections.deque(maxlen=5), collections.deque(maxlen=5)
+    try:
+        if stop.signum is not None and step < cfg.steps:  # a signal during start-up or compilation
+            stop_here(step, wall())
+        while step < cfg.steps:
+            t0 = time.perf_counter()
+            ts, summary = chunk_fn(ts)
+            summary = jax.device_get(summary)
+            chunk_s = time.perf_counter() - t0
+            prev, step = step, int(np.max(np.asarray(ts.step)))
+            own = {s: summary if one else {k: np.asarray(v)[j] for k, v in summary.items()}
+                   for j, s in enumerate(seeds)}
+            for j, s in enumerate(seeds):
+                bad = _nonfinite_quantity(own[s], seed_state(ts, j).agent)
+                if bad is not None:
+                    latest = ckpts[s].latest_step()
+                    kept = (f"the newest good checkpoint is step {latest} in {ckpts[s].directory}" if latest is not None
+                            else "no checkpoint was written yet")
+                    raise NonFinite(f"training diverged: non-finite {bad} at step {step} (the chunk of steps "
+                                    f"{prev}-{step}, seed {s}); stopped without logging or saving that chunk; "
+                                    f"{kept}")
+            updating = float(np.mean([float(own[s].get("updates", 1.0)) for s in seeds])) > 0
+            (recent_updating if updating else recent).append(chunk_s)
+            due = _crossed(prev, step, cfg.eval_every) or step >= cfg.steps
+            rows = {}
+            for j, s in enumerate(seeds):
+                rows[s] = {"step": step, "time": time.time(), "wall_s": None, "chunk_s": chunk_s,
+                           "env_steps_per_s": (step - prev) * len(seeds) / chunk_s,
+                           "updates_per_s": float(own[s].get("updates", 0.0)) / chunk_s,
+                           "compile_s": compile_wall if prev == start_step else None, **_summary_row(own[s]),
+                           **dict.fromkeys(Metrics.EVAL)}  # the same keys in every row, None where no eval ran
+                if due:
+                    last_result[s], eval_s = evaluate(j, step)
+                    last_eval[s] = {**_eval_summary(last_result[s]), "eval_s": eval_s}
+                    if not math.isfinite(last_eval[s]["eval_return_mean"]):
+                        raise NonFinite(f"training diverged: non-finite evaluation return at step {step} (seed "
+                                        f"{s}); stopped without logging or saving that chunk; the newest good "
+                                        f"checkpoint is step {ckpts[s].latest_step()} in {ckpts[s].directory}")
+                    rows[s].update(last_eval[s])
+            if due:
+                timed = recent_updating or recent
+                eval_s = sum(e["eval_s"] for e in last_eval.values())
+                left = eta(cfg.steps - step, step - prev, sum(timed) / len(timed), cfg.eval_every, eval_s)
+                # Before the first update no chunk with updates is timed: the ETA is a lower bound.
+                bound = "" if recent_updating or cfg.steps <= cfg.agent.num_seed_frames else ">= "
+                left = bound + format_s(left)
+                for s in seeds:
+                    e = last_eval[s]
+                    log(f"{label[s]}step {step}/{cfg.steps}: eval return {e['eval_return_mean']:.2f} ± "
+                        f"{e['eval_return_std']:.2f}, success {e['eval_success_rate']:.2f}, "
+                        f"contacts {e['eval_contacts_mean']:.1f}; {rows[s]['env_steps_per_s']:.1f} steps/s "
+                        f"training, ETA {left}")
+            for s in seeds:
+                rows[s]["wall_s"] = wall()
+                metrics[s].append(rows[s])
+                if writers[s] is not None:
+                    for k, v in rows[s].items():
+                        if k not in ("step", "time") and v is not None:
+                            writers[s].add_scalar(k, v, step)
+                    writers[s].flush()
+            if _crossed(prev, step, opts.checkpoint_every) or step >= cfg.steps:
+                save_all(step, rows[seeds[-1]]["wall_s"])
+            if stop.signum is not None and step < cfg.steps:
+                stop_here(step, rows[seeds[-1]]["wall_s"])
+            bar.update(min(step, cfg.steps) - bar.n)
+            postfix = {"steps/s": f"{rows[seeds[0]]['env_steps_per_s']:.1f}"}
+            if last_eval:
+                postfix["eval"] = f"{np.mean([e['eval_return_mean'] for e in last_eval.values()]):.1f}"
+            bar.set_postfix(postfix, refresh=True)
+    finally:
+        bar.close()
+        for s in seeds:
+            if writers[s] is not None:
+                writers[s].close()
+            ckpts[s].close()
+    finals = {}
+    for j, s in enumerate(seeds):
+        if s not in last_result:  # resumed at or past the target: evaluate the restored agent
+            last_result[s], _ = evaluate(j, step)
+        result = last_result[s]
+        final = {"step": step, "seed": s, "episodes": len(np.asarray(result["return"])),
+                 **{k.removeprefix("eval_"): v for k, v in _eval_summary(result).items()},
+                 "per_episode": {k: np.asarray(v).tolist() for k, v in result.items()}}
+        write_json(run_dirs[s] / EVAL_FILE, final)
+        if opts.videos:
+            # After eval.json: a video that cannot be made (a missing Pillow, a full disk) costs the
+            # videos and a warning, not the trained run's results.
+            try:
+                final["videos"] = write_videos(seed_state(ts, j).agent, trainer,
+                                               jax.random.fold_in(keys[s][1], step), opts.videos, run_dirs[s], step)
+            except Exception as e:  # noqa: BLE001
+                final["videos_error"] = f"{type(e).__name__}: {(str(e).splitlines() or [''])[0]}"
+                log(f"{label[s]}warning: no videos of the final evaluation ({final['videos_error']}); eval.json and "
+                    "the checkpoints are complete")
+            write_json(run_dirs[s] / EVAL_FILE, final)
+        finals[s] = final
+    return finals
+
+
+def write_videos(agent, trainer, eval_key, count: int, run_dir: pathlib.Path, step: int) -> list[dict]:
+    """GIFs (and mp4s, with imageio-ffmpeg) of the first `count` episodes of `trainer.evaluate`
+    with `eval_key`, replayed in its env (the same reset keys, so the same episodes); their paths
+    (relative to run_dir) and returns. One env for every seed, so the video program compiles once."""
+    from vtjax import videos as videos_lib  # Pillow and the GIF code only when videos are asked for
+
+    t0 = time.perf_counter()
+    keys = episode_keys(eval_key, trainer.config.eval_episodes)[:count]
+    frames = videos_lib.rollout_frames(agent, trainer.eval_env, keys)
+    records = videos_lib.write_video_records(frames, run_dir, VIDEO_DIR, prefix=f"final_step{step}",
+                                             mp4=videos_lib.has_mp4())
+    log(f"{len(records)} video(s) of the final evaluation in {run_dir / VIDEO_DIR} ({time.perf_counter() - t0:.1f} s)")
+    return records
+
+
+def nbytes(tree) -> int:
+    """Bytes of the arrays of a tree of arrays or ShapeDtypeStructs (PRNG keys as their data)."""
+    return sum(math.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(ckpt._abstract(tree)))
+
+
+def available_memory(device) -> tuple[int | None, str]:
+    """(free bytes, where from) of `device`: on a CPU the host's MemAvailable, on an
+    accelerator its allocator's limit minus what is in use; (None, why) if unknown."""
+    if device.platform == "cpu":
+        try:
+            for line in pathlib.Path("/proc/meminfo").read_text().splitlines():
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024, "host RAM (MemAvailable in /proc/meminfo)"
+        except (OSError, ValueError, IndexError):
+            pass
+        return None, "unknown (no /proc/meminfo)"
+    try:
+        stats = device.memory_stats() or {}
+    except Exception:  # some backends do not implement it
+        stats = {}
+    if "bytes_limit" in stats:
+        return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0)), f"{device} (memory_stats)"
+    return None, f"unknown ({device} reports no memory_stats)"
+
+
+def gb(n: float) -> str:
+    return f"{n / 1e9:.2f} GB"
+
+
+def check_memory(template, cfg: TrainConfig, device=None) -> dict:
+    """UsageError when the train state (replay first) cannot fit the device, before anything
+    is allocated; returns the estimate {"state", "replay", "per_transition", "capacity",
+    "eval", "available", "source"}.
+
+    `template`: the train state's shapes (jax.eval_shape of trainer.init). The replay's share
+    is replay.bytes_per_transition x its capacity; evaluation adds eval_episodes env states."""
+    device = device or jax.devices()[0]
+    state = nbytes(template)
+    est = {"state": state, "replay": 0, "per_transition": None, "capacity": None, "eval": 0}
+    buffer = getattr(template, "buffer", None)
+    if buffer is not None and hasattr(buffer, "frames"):
+        n, c = buffer.reward.shape[:2]
+        spec = {k: jax.ShapeDtypeStruct(v.shape[2:], v.dtype) for k, v in buffer.frames.items()}
+        est["per_transition"] = replay_lib.bytes_per_transition(spec, buffer.action.shape[-1])
+        est["capacity"] = n * c
+        est["replay"] = est["per_transition"] * est["capacity"]
+    env_state = getattr(template, "env_state", None)
+    if env_state is not None:  # evaluation runs eval_episodes envs (and frame stacks) beside the state
+        per_env = (nbytes(env_state) + nbytes(getattr(template, "frames", {}))) / cfg.num_envs
+        est["eval"] = int(per_env * cfg.eval_episodes)
+    available, source = available_memory(device)
+    est["available"], est["source"] = available, source
+    needed = state + est["eval"]
+    if available is not None and needed > available:
+        if est["per_transition"]:
+            rest = needed - est["replay"]
+            fit = max(0, (available - rest) // est["per_transition"])
+            raise UsageError(
+                f"the replay does not fit in memory: it needs {est['replay']:,} bytes ({gb(est['replay'])}: "
+                f"{est['per_transition']:,} bytes per transition x {est['capacity']:,} transitions, "
+                f"replay_capacity={cfg.agent.replay_capacity}), {needed:,} bytes ({gb(needed)}) with the rest of the "
+                f"train state and evaluation, but {available:,} bytes ({gb(available)}) are available in {source}; "
+                f"lower --set replay_capacity (about {fit:,} fit) or --image-size")
+        raise UsageError(f"the train state does not fit in memory: it needs {needed:,} bytes ({gb(needed)}), but "
+                         f"{available:,} bytes ({gb(available)}) are available in {source}")
+    return est
