@@ -32,16 +32,16 @@ import vtjax  # noqa: F401  (CPU XLA flags before jax starts)
 import jax
 import numpy as np
 
-from vtjax.cli import UsageError, parse_set, write_atomic
-from vtjax.runfolders import PROTOCOL_DR, PROTOCOL_FILE
 from vtjax import checkpoint as ckpt
+from vtjax.cli import UsageError, parse_set, write_atomic
+from vtjax.loop import PROTOCOL_KEY, evaluate_protocols
+from vtjax.runfolders import PROTOCOL_FILE
 from vtjax.agents import drqv2, make_config
 from vtjax.agents.config import VARIANTS
-from vtjax.train import (MULTI_SEED_LAYOUTS, TrainConfig, check_config, evaluation, make_multi_seed,
+from vtjax.train import (MULTI_SEED_LAYOUTS, TrainConfig, check_config, make_multi_seed,
                          make_train, replay_slots)
 
 RESOLVED = "resolved_config"  # config.json's TrainConfig as a dict ("config" would mark a run.py folder)
-PROTOCOL_KEY = 10**9  # the protocol's episodes: fold_in(key(seed), PROTOCOL_KEY)
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
@@ -227,20 +227,6 @@ def _write_protocol(run_dir: pathlib.Path, protocol: dict) -> None:
     write_atomic(run_dir / PROTOCOL_FILE, json.dumps(protocol, indent=1))
     print("protocol: " + ", ".join(f"{k} {v['mean']:.1f} +- {v['std']:.1f}" for k, v in protocol.items()
                                    if isinstance(v, dict)), flush=True)
-
-
-def evaluate_protocols(trainer, agent, key, episodes: int) -> dict:
-    """The final agent under Same, DR Dynamics and DR Visual: per-episode arrays and mean/std."""
-    out = {}
-    for name, dr in PROTOCOL_DR.items():
-        t0 = time.perf_counter()
-        r = jax.device_get(evaluation(trainer.config, dr, episodes)(agent, key))
-        out[name] = {"mean": float(np.mean(r["return"])), "std": float(np.std(r["return"])),
-                     "success_rate": float(np.mean(r["success"])), "contacts_mean": float(np.mean(r["contacts"])),
-                     "episodes": episodes, **{k: np.asarray(v).tolist() for k, v in r.items()}}
-        print(f"  {name}: {out[name]['mean']:.1f} +- {out[name]['std']:.1f} ({time.perf_counter() - t0:.0f} s)",
-              flush=True)
-    return out
 
 
 if __name__ == "__main__":

@@ -159,9 +159,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk-steps", type=_positive_int,
                    help="iterations per compiled chunk: one metrics row, and the granularity of evaluation "
                         f"and checkpoints (default: {d.chunk_steps})")
-    p.add_argument("--checkpoint-every", type=_positive_int,
+    p.add_argument("--checkpoint-every", type=_non_negative_int,
                    help="agent steps between checkpoints, checked at chunk ends; the last step is always "
-                        "saved (default: --eval-every)")
+                        "saved; 0: none, except the one a signal asks for (each evaluation still writes the "
+                        "policy, <run>/policy.npz, so the run can be evaluated) (default: --eval-every)")
+    p.add_argument("--protocol-episodes", type=_non_negative_int,
+                   help="after training, evaluate each seed's final agent this many episodes under each "
+                        "protocol (Same, DR Dynamics, DR Visual) into <run>/protocol.json; 0: none (default: 0)")
     p.add_argument("--keep-checkpoints", type=_positive_int,
                    help="checkpoints kept, newest first (default: 3, or the run's with --resume)")
     p.add_argument("--videos", type=_non_negative_int,
@@ -384,6 +388,7 @@ def _config_record(cfg: TrainConfig, seeds, opts: loop.RunOptions, preset: str |
         "keep_checkpoints": opts.keep,
         "videos": opts.videos,
         "seed_layout": opts.seed_layout,
+        "protocol_episodes": opts.protocol_episodes,
         "tensorboard": tb,
         "versions": _versions(),
         "git": _git(),
@@ -407,8 +412,8 @@ def _check_record(record: dict, out: pathlib.Path) -> None:
                               or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= INT32_MAX
                                      for s in seeds) or len(set(seeds)) != len(seeds)):
         raise UsageError(f"{where}: \"seeds\" must be a list of distinct non-negative integers, got {seeds!r}")
-    for key, low, what in (("checkpoint_every", 1, "positive"), ("keep_checkpoints", 1, "positive"),
-                           ("videos", 0, "non-negative")):
+    for key, low, what in (("checkpoint_every", 0, "non-negative"), ("keep_checkpoints", 1, "positive"),
+                           ("videos", 0, "non-negative"), ("protocol_episodes", 0, "non-negative")):
         value = record.get(key)
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or not low <= value <= INT32_MAX):
             raise UsageError(f"{where}: \"{key}\" must be a {what} integer, got {value!r}")
@@ -528,11 +533,15 @@ def _run(argv, stop: loop.StopFlag | None = None) -> int:
         out = args.out if args.out is not None else _default_out(cfg)
         _check_out(out)
         record = None
-    opts = loop.RunOptions(checkpoint_every=args.checkpoint_every or (record or {}).get("checkpoint_every")
-                      or cfg.eval_every, keep=args.keep_checkpoints or (record or {}).get("keep_checkpoints") or 3,
-                      command=[PROG, *(sys.argv[1:] if argv is None else list(argv))],
-                      videos=args.videos if args.videos is not None else (record or {}).get("videos", 1),
-                      seed_layout=args.seed_layout or (record or {}).get("seed_layout") or "chunks")
+    saved = record or {}
+
+    def given(name, default):  # the flag, else the saved run's value (0 counts), else the default
+        return next((v for v in (getattr(args, name), saved.get(name)) if v is not None), default)
+
+    command = [PROG, *(sys.argv[1:] if argv is None else list(argv))]
+    opts = loop.RunOptions(checkpoint_every=given("checkpoint_every", cfg.eval_every),
+                           keep=given("keep_checkpoints", 3), command=command, videos=given("videos", 1), seed_layout=given("seed_layout", "chunks"),
+                           protocol_episodes=given("protocol_episodes", 0))
     if opts.videos > cfg.eval_episodes:
         raise UsageError(f"--videos {opts.videos}: at most --eval-episodes ({cfg.eval_episodes}) episodes of the "
                          "final evaluation can be recorded")
@@ -565,6 +574,7 @@ def _run(argv, stop: loop.StopFlag | None = None) -> int:
         rec["keep_checkpoints"] = opts.keep
         rec["videos"] = opts.videos
         rec["seed_layout"] = opts.seed_layout
+        rec["protocol_episodes"] = opts.protocol_episodes
         rec.setdefault("resumed", []).append({"command": opts.command, "time": now, "versions": _versions()})
         return rec
 

@@ -33,10 +33,11 @@ import numpy as np
 from tqdm import tqdm
 
 from vtjax import checkpoint as ckpt
+from vtjax.agents import drqv2
 from vtjax.agents import replay as replay_lib
 from vtjax.cli import UsageError, write_json
-from vtjax.runfolders import EVAL_FILE, METRICS_CSV, METRICS_JSONL, VIDEO_DIR
-from vtjax.train import TrainConfig, episode_keys
+from vtjax.runfolders import EVAL_FILE, METRICS_CSV, METRICS_JSONL, PROTOCOL_DR, PROTOCOL_FILE, VIDEO_DIR
+from vtjax.train import TrainConfig, episode_keys, evaluation
 
 
 def log(message: str) -> None:
@@ -237,6 +238,7 @@ class RunOptions:
     command: list[str]
     videos: int = 0  # episodes of the final evaluation written as videos to <run>/videos/
     seed_layout: str = "chunks"  # how several seeds share one program (vtjax.train.MULTI_SEED_LAYOUTS)
+    protocol_episodes: int = 0  # episodes of each protocol for each seed's final agent (protocol.json)
 
 
 def checkpoint_steps(run_dir: pathlib.Path) -> list[int]:
@@ -365,8 +367,12 @@ def train_run(trainer, cfg: TrainConfig, run_dirs: dict, opts: RunOptions, resum
     `template`: one seed's train state shapes (``jax.eval_shape(trainer.init, key)``; computed if
     None). `stop`: a StopFlag; once set, the run saves every seed's checkpoint after its chunk
     and raises Stopped. Non-finite values after a chunk raise NonFinite, with that chunk neither
-    logged nor saved. With `opts.videos` > 0, the first `opts.videos` episodes of each seed's
-    final evaluation are replayed in the trainer's evaluation env and written to its videos/.
+    logged nor saved. At each evaluation every seed's policy (encoder and actor) goes to its
+    policy.npz, so a run cut short can be evaluated; `opts.checkpoint_every` 0 keeps no
+    checkpoints but the one a signal asks for. With `opts.videos` > 0, the first `opts.videos`
+    episodes of each seed's final evaluation are replayed in the trainer's evaluation env and
+    written to its videos/; with `opts.protocol_episodes` > 0, each seed's final agent is
+    evaluated under every protocol (protocol.json).
     """
     seeds = list(run_dirs)
     if (multi is None) != (len(seeds) == 1) or (multi is not None and multi.seeds != len(seeds)):
@@ -513,7 +519,10 @@ def train_run(trainer, cfg: TrainConfig, run_dirs: dict, opts: RunOptions, resum
                         if k not in ("step", "time") and v is not None:
                             writers[s].add_scalar(k, v, step)
                     writers[s].flush()
-            if _crossed(prev, step, opts.checkpoint_every) or step >= cfg.steps:
+            if due and isinstance(ts.agent, drqv2.AgentState):  # enough to evaluate a run cut short
+                for j, s in enumerate(seeds):
+                    ckpt.save_policy(run_dirs[s] / ckpt.POLICY_FILE, seed_state(ts, j).agent, step)
+            if opts.checkpoint_every and (_crossed(prev, step, opts.checkpoint_every) or step >= cfg.steps):
                 save_all(step, rows[seeds[-1]]["wall_s"])
             if stop.signum is not None and step < cfg.steps:
                 stop_here(step, rows[seeds[-1]]["wall_s"])
@@ -548,8 +557,33 @@ def train_run(trainer, cfg: TrainConfig, run_dirs: dict, opts: RunOptions, resum
                 log(f"{label[s]}warning: no videos of the final evaluation ({final['videos_error']}); eval.json and "
                     "the checkpoints are complete")
             write_json(run_dirs[s] / EVAL_FILE, final)
+        if opts.protocol_episodes:
+            t0 = time.perf_counter()
+            agent = seed_state(ts, j).agent
+            policy = drqv2.policy_only(agent) if isinstance(agent, drqv2.AgentState) else agent
+            protocol = evaluate_protocols(trainer, policy,
+                                          jax.random.fold_in(jax.random.key(s), PROTOCOL_KEY), opts.protocol_episodes)
+            protocol.update(step=step, seed=s, wall_s=round(time.perf_counter() - t0, 1))
+            write_json(run_dirs[s] / PROTOCOL_FILE, protocol)
+            log(f"{label[s]}protocols of the final agent: " + ", ".join(
+                f"{k} {v['mean']:.1f} ± {v['std']:.1f}" for k, v in protocol.items() if isinstance(v, dict)))
         finals[s] = final
     return finals
+
+
+PROTOCOL_KEY = 10**9  # a seed's protocol episodes: fold_in(key(seed), PROTOCOL_KEY)
+
+
+def evaluate_protocols(trainer, agent, key, episodes: int) -> dict:
+    """`agent` under Same, DR Dynamics and DR Visual, `episodes` each: per protocol the
+    per-episode arrays and mean / std (what protocol.json holds)."""
+    out = {}
+    for name, dr in PROTOCOL_DR.items():
+        r = jax.device_get(evaluation(trainer.config, dr, episodes)(agent, key))
+        out[name] = {"mean": float(np.mean(r["return"])), "std": float(np.std(r["return"])),
+                     "success_rate": float(np.mean(r["success"])), "contacts_mean": float(np.mean(r["contacts"])),
+                     "episodes": episodes, **{k: np.asarray(v).tolist() for k, v in r.items()}}
+    return out
 
 
 def write_videos(agent, trainer, eval_key, count: int, run_dir: pathlib.Path, step: int) -> list[dict]:

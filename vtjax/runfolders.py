@@ -208,17 +208,18 @@ class Run:
         data = _read_json(self.path / EVALUATION_FILE)
         if isinstance(data, dict):
             return data
-        return self._results_evaluation() if self.layout == "results" else None
+        if self.layout == "run" and not any((d / PROTOCOL_FILE).is_file() for d in self.seed_dirs):
+            return None  # a run.py folder without protocols: evaluate.py makes its evaluation.json
+        return self._built_evaluation()
 
-    def _results_evaluation(self) -> dict | None:
+    def _built_evaluation(self) -> dict | None:
         """All seeds' last evaluations as the Training row; the Same / DR rows from the
         protocol.json of the best seed (highest mean return in its last evaluation) among the
-        seeds that have one, none when no seed has one. None: neither an evaluation nor a
-        protocol.json in any seed."""
+        seeds that have one (run.py --protocol-episodes, learning_curve.py), none when no seed
+        has one. None: neither an evaluation nor a protocol.json in any seed."""
         per_seed = {}  # seed -> (last evaluation's returns, its step, protocol.json or None)
         for seed, folder in zip(self.seeds, self.seed_dirs):
-            evals = _read_json(folder / EVAL_FILE)
-            last = evals[-1] if isinstance(evals, list) and evals and isinstance(evals[-1], dict) else {}
+            last = _last_evaluation(folder) or {}
             ret = [float(x) for x in last.get("return") or []]
             proto = _read_json(folder / PROTOCOL_FILE)
             per_seed[seed] = (ret, last.get("step"), proto if isinstance(proto, dict) else None)
@@ -301,14 +302,18 @@ class Run:
 
     def final_evaluations(self) -> list[dict]:
         """Per seed, the last evaluation as {"step", "return": [...], "success": [...], "contacts": [...]}."""
-        out = []
-        for d in self.seed_dirs:
-            data = _read_json(d / EVAL_FILE)
-            if self.layout == "results" and isinstance(data, list) and data:
-                out.append(data[-1])
-            elif isinstance(data, dict) and isinstance(data.get("per_episode"), dict):
-                out.append({"step": data.get("step"), **data["per_episode"]})
-        return out
+        return [e for e in (_last_evaluation(d) for d in self.seed_dirs) if e is not None]
+
+
+def _last_evaluation(folder: pathlib.Path) -> dict | None:
+    """A seed folder's last evaluation as {"step", "return": [...], ...}: eval.json is run.py's
+    final evaluation (a dict with "per_episode") or learning_curve.py's list of evaluations."""
+    data = _read_json(folder / EVAL_FILE)
+    if isinstance(data, list) and data and isinstance(data[-1], dict):
+        return data[-1]
+    if isinstance(data, dict) and isinstance(data.get("per_episode"), dict):
+        return {"step": data.get("step"), **data["per_episode"]}
+    return None
 
 
 def mean_and_std(values) -> tuple[float, float]:

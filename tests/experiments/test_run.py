@@ -22,7 +22,7 @@ import pytest
 from PIL import Image
 
 from vtjax import checkpoint as ckpt
-from vtjax import loop
+from vtjax import loop, runfolders
 from vtjax import videos
 from vtjax.agents.config import VARIANTS
 
@@ -307,6 +307,18 @@ def test_run_writes_final_eval_per_episode(tiny_run):
     assert final["return_mean"] == pytest.approx(np.mean(final["per_episode"]["return"]))
 
 
+def test_run_writes_the_policy_of_its_last_evaluation(tiny_run):
+    folder, _ = tiny_run
+    final = json.loads((folder / "eval.json").read_text())
+    loaded = ckpt.load_agent(folder)
+    template = jax.eval_shape(loaded.trainer.init, jax.random.key(0)).agent
+    policy, step = ckpt.load_policy(folder / ckpt.POLICY_FILE, template)
+    assert step == final["step"] == 40
+    # The policy alone evaluates as the checkpointed agent does: the same episodes.
+    result = loaded.trainer.evaluate(policy, jax.random.fold_in(jax.random.split(jax.random.key(0))[1], step))
+    assert np.asarray(result["return"]).tolist() == pytest.approx(final["per_episode"]["return"], abs=1e-5)
+
+
 def test_run_writes_gifs_of_the_final_evaluation(tiny_run):
     folder, err = tiny_run
     final = json.loads((folder / "eval.json").read_text())
@@ -502,6 +514,45 @@ def test_several_seeds_train_in_one_program_in_seed_folders(fake, capsys, tmp_pa
     one = json.loads((alone / "eval.json").read_text())
     assert one["per_episode"] == finals[3]["per_episode"]
     assert [r["critic_loss"] for r in _rows(alone)[0]] == [r["critic_loss"] for r in _rows(out / "seed_3")[0]]
+
+
+def test_no_checkpoints_and_the_final_agents_protocols(fake, capsys, tmp_path, monkeypatch):
+    seen = []
+
+    def evaluation(cfg, dr, episodes):  # stands in for the three protocol programs
+        def run_it(agent, key):
+            seen.append((dr, episodes))
+            ret = agent["w"][0] + jax.random.uniform(key, (episodes,)) + (dr is not None)
+            return {"return": ret, "success": ret > 1.0, "contacts": jax.numpy.ones(episodes)}
+        return run_it
+
+    monkeypatch.setattr(loop, "evaluation", evaluation)
+    out = tmp_path / "r"
+    rc, err = call([*FAST, "--steps", "40", "--seeds", "2", "--checkpoint-every", "0", "--protocol-episodes", "4",
+                    "--out", str(out)], capsys)
+    assert rc == 0, err
+    assert sorted(seen, key=str) == sorted([(None, 4), ("dynamics", 4), ("visual", 4)] * 2, key=str)
+    for seed in (0, 1):
+        d = out / f"seed_{seed}"
+        assert not (d / "checkpoints").exists() or not any((d / "checkpoints").iterdir())
+        protocol = json.loads((d / "protocol.json").read_text())
+        assert protocol["seed"] == seed and protocol["step"] == 40
+        assert set(protocol) >= {"same", "dr_dynamics", "dr_visual"}
+        for name in ("same", "dr_dynamics", "dr_visual"):
+            assert protocol[name]["episodes"] == 4 and len(protocol[name]["return"]) == 4
+            assert protocol[name]["mean"] == pytest.approx(np.mean(protocol[name]["return"]))
+    record = json.loads((out / "config.json").read_text())
+    assert record["checkpoint_every"] == 0 and record["protocol_episodes"] == 4
+    assert "protocols of the final agent" in err
+    # Table I reads the folder: Training from both seeds' final evaluations, the Same / DR rows
+    # from the best seed's protocol.json.
+    (found,) = runfolders.find_runs(out)
+    evaluation = found.evaluation
+    finals = {s: json.loads((out / f"seed_{s}" / "eval.json").read_text()) for s in (0, 1)}
+    best = max(finals, key=lambda s: finals[s]["return_mean"])
+    assert evaluation["best_seed"] == best and evaluation["training"]["episodes"] == 6
+    best_protocol = json.loads((out / f"seed_{best}" / "protocol.json").read_text())
+    assert evaluation["protocols"]["dr_visual"]["return_mean"] == pytest.approx(best_protocol["dr_visual"]["mean"])
 
 
 def test_resume_of_several_seeds_continues_each_and_starts_missing_ones(fake, capsys, tmp_path):
