@@ -6,7 +6,11 @@ Times one control step of every env three ways on the same compiled program: `ra
 adapter's `env.batch_step` called from Python with the state kept on the device (the result
 blocked on each step, as any host loop must); `numpy`, `VectorEnv.step` with NumPy actions
 and NumPy observations, rewards, flags and info out; `torch`, the same with torch tensors in
-and out through DLPack. Prints one JSON line per mode: median ms per step over the steps.
+and out through DLPack. The modes are timed in turn within each round. With `--playground`, two more rows on programs of their own: `advance`,
+the vmapped `env.advance` (a step without auto-reset, what Playground's interface asks for),
+and `playground`, the vmapped step of `vtjax.playground`'s MjxEnv adapter; their difference is
+the adapter's (overhead_ms against `advance`). Prints one JSON line per mode: median ms per
+step over the steps.
 """
 
 from __future__ import annotations
@@ -23,13 +27,36 @@ import numpy as np
 import vtjax.gym as vgym
 
 
-def _median_ms(fn, steps: int) -> float:
-    times = []
+def _interleaved_medians(fns: dict, steps: int) -> dict:
+    """{mode: median ms per call}: each round calls every mode once, so a drift in the machine's
+    speed (a shared CPU, frequency changes) falls on all modes alike."""
+    times = {mode: [] for mode in fns}
+    for fn in fns.values():  # warm-up
+        for _ in range(3):
+            fn()
     for _ in range(steps):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return 1e3 * float(np.median(times))
+        for mode, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            times[mode].append(time.perf_counter() - t)
+    return {mode: 1e3 * float(np.median(ts)) for mode, ts in times.items()}
+
+
+def _playground_fns(a, actions) -> dict:
+    """`advance` and `playground`: the vmapped single-env steps, the state kept on the device."""
+    import vtjax.playground as vpg
+
+    pg = vpg.make(a.task, sensors=tuple(a.sensors.split(",")), image_size=a.image_size)
+    keys = jax.random.split(jax.random.key(0), a.num_envs)
+    states = {"advance": jax.jit(jax.vmap(pg.env.reset))(keys), "playground": jax.jit(jax.vmap(pg.reset))(keys)}
+    steps = {"advance": jax.jit(jax.vmap(pg.env.advance)), "playground": jax.jit(jax.vmap(pg.step))}
+
+    def one(mode):
+        def call():
+            states[mode] = jax.block_until_ready(steps[mode](states[mode], actions))
+        return call
+
+    return {mode: one(mode) for mode in steps}
 
 
 def main(argv=None) -> list[dict]:
@@ -40,6 +67,8 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--image-size", type=int, default=84, help="camera/tactile side in pixels (default 84)")
     p.add_argument("--horizon", type=int, default=500, help="episode length (default 500)")
     p.add_argument("--steps", type=int, default=100, help="timed steps per mode (default 100)")
+    p.add_argument("--playground", action="store_true",
+                   help="also time vtjax.playground's adapter against the vmapped env.advance")
     a = p.parse_args(argv)
     vec = vgym.make_vec(a.task, num_envs=a.num_envs, sensors=a.sensors, image_size=a.image_size, horizon=a.horizon)
     n, k = a.num_envs, vec.env.action_size
@@ -55,12 +84,7 @@ def main(argv=None) -> list[dict]:
     def raw():
         state["s"] = jax.block_until_ready(vec._step_fn(state["s"], device_actions))
 
-    for _ in range(3):
-        raw()
-    rows = [{"mode": "raw", "ms": _median_ms(raw, a.steps)}]
-    for _ in range(3):
-        vec.step(actions)
-    rows.append({"mode": "numpy", "ms": _median_ms(lambda: vec.step(actions), a.steps)})
+    fns = {"raw": raw, "numpy": lambda: vec.step(actions)}
     try:
         import torch
 
@@ -68,16 +92,19 @@ def main(argv=None) -> list[dict]:
                            output="torch")
         tv.reset(seed=0)
         torch_actions = torch.from_numpy(actions)
-        for _ in range(3):
-            tv.step(torch_actions)
-        rows.append({"mode": "torch", "ms": _median_ms(lambda: tv.step(torch_actions), a.steps)})
+        fns["torch"] = lambda: tv.step(torch_actions)
     except ImportError:
         pass
-    base = rows[0]["ms"]
+    if a.playground:
+        fns.update(_playground_fns(a, device_actions))
+    against = {"playground": "advance"}  # the adapter's cost over the step it wraps; the rest against raw
+    rows = [{"mode": mode, "ms": ms, "against": against.get(mode, "raw")}
+            for mode, ms in _interleaved_medians(fns, a.steps).items()]
     common = {"task": a.task, "sensors": a.sensors, "num_envs": n, "image_size": a.image_size, "steps": a.steps,
               "first_step_s": round(compile_s, 1), "jax": jax.__version__, "python": platform.python_version()}
     for r in rows:
-        r.update(common, overhead_ms=r["ms"] - base, overhead_pct=100.0 * (r["ms"] - base) / base)
+        ref = next(x["ms"] for x in rows if x["mode"] == r["against"])
+        r.update(common, overhead_ms=r["ms"] - ref, overhead_pct=100.0 * (r["ms"] - ref) / ref)
         print(json.dumps(r))
     return rows
 

@@ -178,3 +178,18 @@ def test_image_vector_env_render_and_info():
         obs, _, _, truncated, info = vec.step(vec.action_space.sample())
     assert truncated.all() and info["final_obs"][0]["tactile"].dtype == np.uint8
     assert vtjax.TASKS[0] == "tactile_reach"
+
+
+@pytest.mark.slow
+def test_overhead_benchmark_rows(capsys):
+    # experiments/gym_overhead.py at the smallest sizes: one row per mode, each against its reference.
+    spec = importlib.util.spec_from_file_location("gym_overhead", ROOT / "experiments" / "gym_overhead.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    argv = ["--task", "door", "--num-envs", "2", "--horizon", "4", "--steps", "2", "--playground"]
+    rows = {r["mode"]: r for r in module.main(argv)}
+    assert {"raw", "numpy", "advance", "playground"} <= set(rows) and rows["raw"]["overhead_ms"] == 0.0
+    assert all(r["ms"] > 0 and r["num_envs"] == 2 for r in rows.values())
+    assert rows["playground"]["overhead_ms"] == pytest.approx(rows["playground"]["ms"] - rows["advance"]["ms"])
+    assert rows["numpy"]["overhead_ms"] == pytest.approx(rows["numpy"]["ms"] - rows["raw"]["ms"])
+    assert len(capsys.readouterr().out.strip().splitlines()) == len(rows)  # one JSON line per mode
