@@ -3,7 +3,8 @@
     python experiments/evaluate.py runs/tactile_reach-mp_drqv2-20250101-120000
     python experiments/evaluate.py RUN_DIR --protocol dr_visual --videos 2
 
-1. Every seed of the run, from its newest checkpoint, plays --episodes (5) episodes in the
+1. Every seed of the run, from its newest checkpoint (without one, from the policy.npz of its
+   newest evaluation, as a --checkpoint-every 0 run leaves), plays --episodes (5) episodes in the
    "Same" environment (no randomisation) with the deterministic (mean) action; the same
    episode keys for every seed. This is Table I's training row (all seeds x 5 episodes).
 2. The seed with the highest mean return is the best seed (ties: the lowest seed).
@@ -112,37 +113,42 @@ def load_run(run_dir: pathlib.Path) -> LoadedRun:
         raise UsageError(f"{run_dir / ckpt.CONFIG_FILE}: \"seeds\" must be a list of integers, got {seeds!r}")
     dirs = _seed_dirs(run_dir, seeds)
 
-    found, missing = {}, []
+    # A seed's agent comes from its newest checkpoint, else (a run with --checkpoint-every 0, or
+    # cut short before its first checkpoint) from the policy.npz of its newest evaluation.
+    found, missing = {}, []  # found: seed -> (folder, whether a checkpoint holds it)
     for seed, d in dirs.items():
-        if not (d / ckpt.CHECKPOINT_DIR).is_dir():
-            missing.append(seed)
-            continue
-        try:
-            with ckpt.Checkpoints(d / ckpt.CHECKPOINT_DIR, create=False) as c:
-                step = c.latest_step()
-        except ckpt.CheckpointError as e:
-            raise UsageError(str(e)) from None
-        if step is None:
-            missing.append(seed)
+        step = None
+        if (d / ckpt.CHECKPOINT_DIR).is_dir():
+            try:
+                with ckpt.Checkpoints(d / ckpt.CHECKPOINT_DIR, create=False) as c:
+                    step = c.latest_step()
+            except ckpt.CheckpointError as e:
+                raise UsageError(str(e)) from None
+        if step is not None or (d / ckpt.POLICY_FILE).is_file():
+            found[seed] = (d, step is not None)
         else:
-            found[seed] = d
+            missing.append(seed)
     if not found:
         where = ", ".join(str(d / ckpt.CHECKPOINT_DIR) for d in dirs.values())
-        raise UsageError(f"no checkpoint to evaluate in {run_dir} (looked in {where}); train it with "
-                         f"experiments/run.py first")
+        raise UsageError(f"no checkpoint to evaluate in {run_dir} (looked in {where}, and for {ckpt.POLICY_FILE}); "
+                         f"train it with experiments/run.py first")
     try:
         trainer = train.make_train(dataclasses.replace(cfg, seed=min(found)))
     except ValueError as e:
         raise UsageError(f"{run_dir / ckpt.CONFIG_FILE}: {e}") from None
     template = jax.eval_shape(trainer.init, jax.random.key(0)).agent
     agents, steps = {}, {}
-    for seed, d in found.items():
+    for seed, (d, checkpointed) in found.items():
         try:
-            with ckpt.Checkpoints(d / ckpt.CHECKPOINT_DIR, create=False) as c:
-                agent, meta = c.restore_agent(template)
+            if checkpointed:
+                with ckpt.Checkpoints(d / ckpt.CHECKPOINT_DIR, create=False) as c:
+                    agent, meta = c.restore_agent(template)
+                step = int(meta["step"])
+            else:
+                agent, step = ckpt.load_policy(d / ckpt.POLICY_FILE, template)
         except ckpt.CheckpointError as e:
             raise UsageError(str(e)) from None
-        agents[seed], steps[seed] = agent, int(meta["step"])
+        agents[seed], steps[seed] = agent, step
     return LoadedRun(run_dir, record, cfg, trainer, agents, steps, missing)
 
 

@@ -139,6 +139,17 @@ def test_run_without_checkpoint_is_refused_untouched(finished_run, tmp_path):
     assert_usage_error(evaluate.main, [folder], "evaluate.py", "no checkpoint", "run.py", folder=folder)
 
 
+def test_run_without_checkpoints_is_evaluated_from_its_policies(finished_run, tmp_path):
+    # As a --checkpoint-every 0 run leaves it: each seed's policy.npz of its last evaluation.
+    folder = tmp_path / "run"
+    shutil.copytree(finished_run, folder, ignore=shutil.ignore_patterns("checkpoints", "evaluation.*", "videos"))
+    rc, _, err = call(evaluate.main, [folder, *EVAL_TINY])
+    assert rc == 0, err
+    record = json.loads((folder / "evaluation.json").read_text())
+    assert sorted(record["seeds"]) == ["0", "1"] and record["best_step"] == 40
+    assert all(s["step"] == 40 for s in record["seeds"].values()) and "same" in record["protocols"]
+
+
 def test_corrupted_checkpoint_is_refused_untouched(evaluated_run, tmp_path):
     folder = tmp_path / "run"
     shutil.copytree(evaluated_run[0], folder)
