@@ -28,7 +28,6 @@ import datetime
 import importlib.metadata
 import json
 import logging
-import math
 import os
 import pathlib
 import platform
@@ -47,7 +46,7 @@ import numpy as np
 from vtjax import checkpoint as ckpt
 from vtjax import loop
 from vtjax.agents.config import SENSORS, TRAIN_DR, VARIANTS, AgentConfig
-from vtjax.train import MULTI_SEED_LAYOUTS, TrainConfig, check_config, make_multi_seed, make_train
+from vtjax.train import INT32_MAX, MULTI_SEED_LAYOUTS, TrainConfig, check_config, make_multi_seed, make_train
 
 from vtjax.cli import (AGENT_TYPES, TRAIN_SETTABLE, TRAIN_TYPES, Parser, UsageError, count,
                        enable_compilation_cache, parse_set, write_json)
@@ -62,7 +61,6 @@ PACKAGES = ("vtjax", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "mujo
 SCRIPT = pathlib.Path(__file__).resolve()
 # Exit statuses (also in --help): interrupted runs exit with 128 + the signal's number.
 EXIT_OK, EXIT_USAGE, EXIT_NONFINITE = 0, 2, 3
-INT32_MAX = 2**31 - 1  # step counters and sizes are int32 on the device
 
 # Presets: TrainConfig fields and agent fields over the variant's. "paper" is the defaults
 # (SPEC sections 4-5). "quick" runs the whole pipeline (seed frames, updates, evaluations,
@@ -297,50 +295,7 @@ def resolve_config(args, base: dict | None = None) -> TrainConfig:
         check_config(cfg)
     except ValueError as e:
         raise UsageError(str(e)) from None
-    check_ranges(cfg)
     return cfg
-
-
-_POSITIVE_AGENT_INTS = ("feature_dim", "hidden_dim", "batch_size", "update_every_steps", "replay_capacity",
-                        "num_train_steps")
-
-
-def check_ranges(cfg: TrainConfig) -> None:
-    """UsageError for values that check_config and the agent's validate leave open: ranges,
-    finiteness and the int32 limits of the device's counters. Cheap: runs before anything is
-    built, so a bad value never costs a compile."""
-    a = cfg.agent
-
-    def need(ok: bool, message: str) -> None:
-        if not ok:
-            raise UsageError(message)
-
-    for types_, obj, prefix in ((TRAIN_TYPES, cfg, ""), (AGENT_TYPES, a, "agent.")):
-        for name, tp in types_.items():
-            value = getattr(obj, name)
-            if tp is int:
-                need(-INT32_MAX <= value <= INT32_MAX, f"{prefix}{name} must be at most {INT32_MAX}, got {value}")
-            elif tp is float:
-                need(math.isfinite(value), f"{prefix}{name} must be a finite number, got {value}")
-    for name in _POSITIVE_AGENT_INTS:
-        need(getattr(a, name) > 0, f"agent.{name} must be a positive integer, got {getattr(a, name)}")
-    need(a.lr > 0, f"agent.lr must be positive, got {a.lr}")
-    need(0 < a.discount <= 1, f"agent.discount must be in (0, 1], got {a.discount}")
-    init_std, final_std, duration = a.stddev_schedule
-    need(all(math.isfinite(v) and v >= 0 for v in (init_std, final_std)) and 0 < duration <= INT32_MAX,
-         f"agent.stddev_schedule must be (init >= 0, final >= 0, duration >= 1), got {a.stddev_schedule}")
-    need(a.stddev_clip >= 0, f"agent.stddev_clip must be >= 0, got {a.stddev_clip}")
-    need(a.num_seed_frames >= 0, f"agent.num_seed_frames must be >= 0, got {a.num_seed_frames}")
-    need(a.shift_pad >= 0, f"agent.shift_pad must be >= 0, got {a.shift_pad}")
-    need(0 <= cfg.seed <= INT32_MAX, f"seed must be in [0, {INT32_MAX}], got {cfg.seed}")
-    need(cfg.image_size <= 1024, f"image_size must be at most 1024 pixels (vtjax.make's limit), got {cfg.image_size}")
-    per_chunk = cfg.chunk_steps * cfg.num_envs
-    need(cfg.steps + per_chunk <= INT32_MAX,
-         f"steps ({cfg.steps}) plus one chunk ({per_chunk}) must stay below {INT32_MAX} (an int32 step counter)")
-    per_env = a.replay_capacity // cfg.num_envs
-    need(per_env > a.frame_stack + a.nstep,
-         f"agent.replay_capacity {a.replay_capacity} leaves {per_env} slots per env for {cfg.num_envs} envs; "
-         f"each env needs more than frame_stack + nstep = {a.frame_stack + a.nstep}")
 
 
 # ---------------------------------------------------------------------- run folder files

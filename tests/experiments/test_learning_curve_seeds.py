@@ -26,6 +26,13 @@ def test_seeds_need_a_seed_placeholder_and_a_positive_count(lc, tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+def test_the_library_validation_refuses_out_of_range_values(lc, tmp_path):
+    # vtjax.train.check_config, the one validation run.py and learning_curve.py share.
+    for value, fragment in (("lr=-1", "agent.lr must be positive"), ("discount=2", "agent.discount must be in")):
+        assert_usage_error(lc.main, [*TINY, "--set", value, "--out", tmp_path / "r"], "learning_curve.py", fragment)
+    assert not any(tmp_path.iterdir())
+
+
 @pytest.mark.slow  # compiles the interleaved two-seed chunk (minutes on 2 cores)
 def test_two_seeds_write_two_folders_like_single_runs(lc, tmp_path):
     rc, out, err = call(lc.main, [*TINY, "--seeds", "2", "--seed", "3", "--protocol-episodes", "0",
