@@ -51,6 +51,7 @@ from vtjax.train import INT32_MAX, MULTI_SEED_LAYOUTS, TrainConfig, check_config
 from vtjax.cli import (AGENT_TYPES, TRAIN_SETTABLE, TRAIN_TYPES, Parser, UsageError, count,
                        enable_compilation_cache, parse_set, write_json)
 from vtjax.runfolders import EVAL_FILE, VIDEO_DIR
+from vtjax._checks import is_int
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -364,13 +365,12 @@ def _check_record(record: dict, out: pathlib.Path) -> None:
     where = f"--resume: {out / ckpt.CONFIG_FILE}"
     seeds = record.get("seeds")
     if seeds is not None and (not isinstance(seeds, list) or not seeds
-                              or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= INT32_MAX
-                                     for s in seeds) or len(set(seeds)) != len(seeds)):
+                              or not all(is_int(s, 0, INT32_MAX) for s in seeds) or len(set(seeds)) != len(seeds)):
         raise UsageError(f"{where}: \"seeds\" must be a list of distinct non-negative integers, got {seeds!r}")
     for key, low, what in (("checkpoint_every", 0, "non-negative"), ("keep_checkpoints", 1, "positive"),
                            ("videos", 0, "non-negative"), ("protocol_episodes", 0, "non-negative")):
         value = record.get(key)
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or not low <= value <= INT32_MAX):
+        if value is not None and not is_int(value, low, INT32_MAX):
             raise UsageError(f"{where}: \"{key}\" must be a {what} integer, got {value!r}")
     layout = record.get("seed_layout")
     if layout is not None and layout not in MULTI_SEED_LAYOUTS:

@@ -44,6 +44,7 @@ import orbax.checkpoint as ocp
 
 from vtjax.agents import replay
 from vtjax.agents.config import VARIANTS, AgentConfig
+from vtjax._checks import is_int
 
 CONFIG_FILE = "config.json"
 CHECKPOINT_DIR = "checkpoints"
@@ -138,7 +139,7 @@ class Checkpoints:
     def __init__(self, directory: str | pathlib.Path, keep: int = 3, create: bool = True, cleanup_tmp: bool = False):
         """`cleanup_tmp`: delete temporary folders of saves a crash cut short (for the writer of a
         run; readers leave the folder as it is)."""
-        if isinstance(keep, bool) or not isinstance(keep, int) or keep < 1:
+        if not is_int(keep, 1):
             raise ValueError(f"keep must be a positive integer, got {keep!r}")
         self.directory = pathlib.Path(directory).absolute()
         if not create and not self.directory.is_dir():

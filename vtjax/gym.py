@@ -37,6 +37,7 @@ from gymnasium.vector.utils import batch_space
 
 import vtjax
 from vtjax import envs as envs_lib
+from vtjax._checks import is_int
 
 OUTPUTS: tuple[str, ...] = ("numpy", "torch")
 RENDER_MODES: tuple[str, ...] = ("rgb_array",)
@@ -67,8 +68,7 @@ def _check_options(render_mode, output, render_size, options=None):
         raise ValueError(f"unknown render_mode {render_mode!r}; valid: {', '.join(RENDER_MODES)} (or None)")
     if output not in OUTPUTS:
         raise ValueError(f"unknown output {output!r}; valid outputs: {', '.join(OUTPUTS)}")
-    if render_size is not None and (isinstance(render_size, bool) or not isinstance(render_size, int)
-                                    or not 8 <= render_size <= 1024):
+    if render_size is not None and not is_int(render_size, 8, 1024):
         raise ValueError(f"render_size must be None or an integer number of pixels in [8, 1024], got {render_size!r}")
     if output == "torch":
         try:
@@ -150,7 +150,7 @@ class VtjaxVectorEnv(VectorEnv):
                  horizon: int = 500, camera: str = "agentview", render_mode: str | None = None,
                  render_size: int | None = None, render_camera: str | None = None, output: str = "numpy",
                  **task_kwargs):
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs <= 0:
+        if not is_int(num_envs, 1):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         _check_options(render_mode, output, render_size)
         if render_camera is not None and render_camera not in envs_lib.CAMERAS:

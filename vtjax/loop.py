@@ -1,14 +1,17 @@
 """The training loop of a run folder, shared by the command-line scripts.
 
     trainer = make_train(cfg)
-    final = train_run(trainer, cfg, run_dir, RunOptions(checkpoint_every=10_000, keep=3, command=[]),
-                      resume=False)
+    opts = RunOptions(checkpoint_every=10_000, keep=3, command=[])
+    finals = train_run(trainer, cfg, {0: run_dir}, opts, resume={0: False})          # one seed
+    finals = train_run(trainer, cfg, {0: d0, 1: d1}, opts, resume={0: False, 1: False},
+                       multi=make_multi_seed(trainer, 2))                           # two, one program
 
-`train_run` trains one seed in `run_dir`: a compiled chunk, then the NaN guard, an evaluation
-when one is due, a metrics row (metrics.jsonl + metrics.csv, TensorBoard when tensorboardX
-imports), a checkpoint when one is due, then the stop flag (SIGINT/SIGTERM finish the chunk
-and save). Ahead of it, `check_memory` refuses a train state that cannot fit the device
-before anything is allocated, and `compile_all` compiles the chunk and the evaluation at once.
+`train_run` trains the seeds in their run folders: a compiled chunk, then the NaN guard, an
+evaluation when one is due (and the policy, policy.npz), a metrics row (metrics.jsonl +
+metrics.csv, TensorBoard when tensorboardX imports), a checkpoint when one is due, then the
+stop flag (SIGINT/SIGTERM finish the chunk and save). Ahead of it, `check_memory` refuses a
+train state that cannot fit the device before anything is allocated, and `compile_all`
+compiles the chunk and the evaluation at once.
 """
 
 from __future__ import annotations

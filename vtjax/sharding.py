@@ -53,6 +53,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from vtjax.train import evaluate_seeds, init_seeds, seed_map
+from vtjax._checks import is_int
 
 AXES = ("seed", "env")
 # TrainState fields batched over the N training envs (leading axis N, after any seed axis).
@@ -171,7 +172,7 @@ def shard_seeds(trainer, seeds: int, mesh: Mesh | None = None,
     i equals ``trainer.init(keys[i])`` trained alone (up to float rounding where init and
     evaluate are batched over seeds).
     """
-    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds <= 0:
+    if not is_int(seeds, 1):
         raise ValueError(f"seeds must be a positive integer, got {seeds!r}")
     mesh = mesh or make_mesh(num_envs=1, seeds=seeds, devices=devices)
     if seeds % mesh.shape["seed"]:

@@ -31,6 +31,7 @@ import vtjax
 from vtjax.agents import drqv2, frame_stack, replay
 from vtjax.agents.augment import camera_dropout
 from vtjax.agents.config import AgentConfig, make_config, validate
+from vtjax._checks import is_int
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,7 +72,7 @@ def check_config(cfg: TrainConfig) -> None:
     validate(cfg.agent, cfg.sensors)
     for name in ("num_envs", "horizon", "image_size", "chunk_steps", "eval_every", "eval_episodes"):
         value = getattr(cfg, name)
-        if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        if not is_int(value, 1):
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
     if cfg.agent.num_train_steps <= 0:
         raise ValueError(f"steps must be positive, got {cfg.agent.num_train_steps}")
@@ -353,7 +354,7 @@ def evaluate(agent: drqv2.AgentState, env, key: jax.Array, episodes: int, dr=Non
     tuple) evaluates under that randomisation instead of `env`'s own; `env` and `episodes`
     are static (wrap with `jax.jit(..., static_argnums=(1, 3))` or close over them).
     """
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes <= 0:
+    if not is_int(episodes, 1):
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     if dr is not None:
         env = env.with_dr(dr)
@@ -446,7 +447,7 @@ def make_multi_seed(trainer: Trainer, seeds: int, layout: str = "chunks") -> Mul
     `evaluate` call the single-seed functions per seed (already compiled) and stack or split
     the results.
     """
-    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds <= 0:
+    if not is_int(seeds, 1):
         raise ValueError(f"seeds must be a positive integer, got {seeds!r}")
     if layout not in MULTI_SEED_LAYOUTS:
         raise ValueError(f"unknown multi-seed layout {layout!r}; valid: {', '.join(MULTI_SEED_LAYOUTS)}")

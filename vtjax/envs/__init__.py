@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
+from vtjax._checks import is_int
 from vtjax.envs.base import Env, State
 from vtjax.envs.tasks import TASK_CLASSES
 
@@ -53,9 +54,9 @@ def make(task: str, sensors: str | Iterable[str] = ("proprio",), dr: str | Itera
     for d in dr:
         if d not in DR_MODES:
             raise ValueError(f"unknown domain randomisation {d!r}; valid: {', '.join(DR_MODES)} (or None)")
-    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon <= 0:
+    if not is_int(horizon, 1):
         raise ValueError(f"horizon must be a positive integer number of control steps, got {horizon!r}")
-    if isinstance(image_size, bool) or not isinstance(image_size, int) or not 8 <= image_size <= 1024:
+    if not is_int(image_size, 8, 1024):
         raise ValueError(f"image_size must be an integer number of pixels in [8, 1024], got {image_size!r}")
     if camera not in CAMERAS:
         raise ValueError(f"unknown camera {camera!r}; valid cameras: {', '.join(CAMERAS)}")

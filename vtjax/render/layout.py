@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from vtjax._checks import is_int
+
 GAP = 4  # pixels between panels
 BACKGROUND = 60
 CAPTION_H = 14
@@ -81,7 +83,7 @@ def notebook_frame(camera, tactile, contact, height: int = 192, text: str | None
     camera = np.asarray(camera)
     if camera.ndim != 3 or camera.shape[-1] != 3 or camera.dtype != np.uint8:
         raise ValueError(f"camera must be uint8[h, w, 3], got {camera.dtype}{list(camera.shape)}")
-    if isinstance(height, bool) or not isinstance(height, int) or height < 8:
+    if not is_int(height, 8):
         raise ValueError(f"height must be an integer number of pixels >= 8, got {height!r}")
     panels = [upscale(camera, height)] + [upscale(h, height) for h in heat_map(tactile)]
     side = max(8, panels[0].shape[0] // 4)
