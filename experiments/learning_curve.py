@@ -35,7 +35,7 @@ import numpy as np
 from vtjax import checkpoint as ckpt
 from vtjax.cli import UsageError, parse_set, write_atomic
 from vtjax.loop import PROTOCOL_KEY, evaluate_protocols
-from vtjax.runfolders import PROTOCOL_FILE
+from vtjax.runfolders import EVAL_FILE, METRICS_CSV, PROTOCOL_FILE
 from vtjax.agents import drqv2, make_config
 from vtjax.agents.config import VARIANTS
 from vtjax.train import (MULTI_SEED_LAYOUTS, TrainConfig, check_config, make_multi_seed,
@@ -140,7 +140,7 @@ def main(argv=None) -> int:
     n_chunks = -(-cfg.steps // per_chunk)
     evals = [[] for _ in seeds]
     t_start = time.perf_counter()
-    files = [open(out / "metrics.csv", "w", newline="") for out in outs]
+    files = [open(out / METRICS_CSV, "w", newline="") for out in outs]
     writers = [None for _ in seeds]
     next_eval = 0
     try:
@@ -167,7 +167,7 @@ def main(argv=None) -> int:
                                eval_success=float(np.mean(result["success"])),
                                eval_contacts=float(np.mean(result["contacts"])))
                     evals[j].append({"step": step, **{k: np.asarray(v).tolist() for k, v in result.items()}})
-                    (out / "eval.json").write_text(json.dumps(evals[j], indent=1))
+                    (out / EVAL_FILE).write_text(json.dumps(evals[j], indent=1))
                     ckpt.save_policy(out / ckpt.POLICY_FILE, agent_of(policies, j), step)
                 if writers[j] is None:
                     names = list(row) + [k for k in ("eval_return", "eval_return_std", "eval_success", "eval_contacts")

@@ -549,17 +549,16 @@ def _run(argv, stop: loop.StopFlag | None = None) -> int:
 
     # Seeds that start from one step train together, in one program; a resume whose seed folders
     # stopped at different steps trains each such group in turn.
-    finals, groups = {}, {}
-    for seed, run_dir in zip(seeds, dirs):
-        resume_this = record is not None and bool(loop.checkpoint_steps(run_dir))
-        if resume_this and (done := loop.finished(run_dir, cfg.steps)) is not None:
+    folder_of = dict(zip(seeds, dirs))
+    finals, groups, resumed = {}, {}, {}  # groups: start step -> seeds
+    for seed, run_dir in folder_of.items():
+        saved = loop.checkpoint_steps(run_dir) if record is not None else []
+        if saved and (done := loop.finished(run_dir, cfg.steps)) is not None:
             loop.log(f"{run_dir} already reached step {done['step']}; skipped")
             finals[seed] = done
             continue
-        start = loop.checkpoint_steps(run_dir)[-1] if resume_this else 0
-        groups.setdefault(start, {})[seed] = (run_dir, resume_this)
-    folder_of = dict(zip(seeds, dirs))
-    resumed = {s: r for group in groups.values() for s, (_, r) in group.items()}
+        resumed[seed] = bool(saved)
+        groups.setdefault(saved[-1] if saved else 0, []).append(seed)
 
     def on_start(seed):
         write_top()
@@ -580,8 +579,8 @@ def _run(argv, stop: loop.StopFlag | None = None) -> int:
             position = f"[{i + 1}/{len(groups)}] " if len(groups) > 1 else ""
             multi = make_multi_seed(trainer, len(group), opts.seed_layout) if len(group) > 1 else None
             try:
-                finals.update(loop.train_run(trainer, cfg, {s: d for s, (d, _) in group.items()}, opts,
-                                             resume={s: r for s, (_, r) in group.items()}, multi=multi,
+                finals.update(loop.train_run(trainer, cfg, {s: folder_of[s] for s in group}, opts,
+                                             resume={s: resumed[s] for s in group}, multi=multi,
                                              position=position, on_start=on_start, template=template, stop=stop))
             except ckpt.CheckpointError as e:
                 raise UsageError(f"--resume: {e}") from None

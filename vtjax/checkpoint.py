@@ -44,7 +44,7 @@ import orbax.checkpoint as ocp
 
 from vtjax.agents import replay
 from vtjax.agents.config import VARIANTS, AgentConfig
-from vtjax._checks import is_int
+from vtjax._checks import field_types, is_int
 
 CONFIG_FILE = "config.json"
 CHECKPOINT_DIR = "checkpoints"
@@ -469,12 +469,6 @@ def coerce(value, tp, name: str):
             return value
         raise bad
     raise ValueError(f"{name}: fields of type {_type_name(tp)} cannot be set")
-
-
-def field_types(cls) -> dict:
-    """{field name: resolved type} of a config dataclass."""
-    hints = typing.get_type_hints(cls)
-    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
 
 
 def agent_from_dict(d: dict, base: AgentConfig | None = None) -> AgentConfig:

@@ -40,7 +40,7 @@ from vtjax.agents import drqv2
 from vtjax.agents import replay as replay_lib
 from vtjax.cli import UsageError, write_json
 from vtjax.runfolders import EVAL_FILE, METRICS_CSV, METRICS_JSONL, PROTOCOL_DR, PROTOCOL_FILE, VIDEO_DIR
-from vtjax.train import TrainConfig, episode_keys, evaluation
+from vtjax.train import TrainConfig, episode_keys, evaluation, seed_slice, stack_seeds
 
 
 def log(message: str) -> None:
@@ -326,9 +326,10 @@ def _all_finite(leaves: list) -> jax.Array:
     return jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]) if leaves else jnp.ones((0,), bool)
 
 
-def _nonfinite_quantity(summary: dict, agent) -> str | None:
+def _nonfinite_quantity(summary: dict, agent=None) -> str | None:
     """What is not finite after a chunk (None if all is): a loss or other summary value, the
-    observations and rewards (the chunk's nonfinite_obs count), or an agent leaf."""
+    observations and rewards (the chunk's nonfinite_obs count), or an agent leaf (when `agent`
+    is given)."""
     count = summary.get("nonfinite_obs")
     if count is not None and float(np.asarray(count)) > 0:
         return f"observations or rewards ({int(float(np.asarray(count)))} non-finite values during the chunk)"
@@ -336,7 +337,7 @@ def _nonfinite_quantity(summary: dict, agent) -> str | None:
         a = np.asarray(value)
         if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
             return f"{key} ({a.item() if a.size == 1 else 'non-finite entries'})"
-    names, leaves = _float_leaves(agent)
+    names, leaves = _float_leaves(agent) if agent is not None else ([], [])
     if leaves:
         ok = np.asarray(jax.device_get(_all_finite(leaves)))
         bad = [n for n, good in zip(names, ok) if not good]
@@ -344,14 +345,6 @@ def _nonfinite_quantity(summary: dict, agent) -> str | None:
             more = f" and {len(bad) - 1} more" if len(bad) > 1 else ""
             return f"parameters: {bad[0]}{more}"
     return None
-
-
-def _slice(tree, i: int):
-    return jax.tree.map(lambda x: x[i], tree)
-
-
-def _stack(trees: list):
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
 
 
 def train_run(trainer, cfg: TrainConfig, run_dirs: dict, opts: RunOptions, resume: dict, multi=None,
@@ -405,14 +398,14 @@ def train_run(trainer, cfg: TrainConfig, run_dirs: dict, opts: RunOptions, resum
         if s in metas:
             wall0 = max(wall0, float(metas[s].get("wall_s", kept[-1]["wall_s"] if kept else 0.0)))
             log(f"{position}resumed {run_dirs[s]} at step {starts[s]} ({time.perf_counter() - t_start:.1f} s)")
-    ts = states[seeds[0]] if one else _stack([states[s] for s in seeds])
+    ts = states[seeds[0]] if one else stack_seeds([states[s] for s in seeds])
     del states
     # Committed like a restored state, so a fresh run and its resume compile the same
     # program (commitment changes the lowered HLO, hence the compilation cache key).
     ts = jax.block_until_ready(jax.device_put(ts, jax.tree.map(lambda x: x.sharding, ts)))
     if len(metas) < len(seeds):
         log(f"{position}initialised in {time.perf_counter() - t_start:.1f} s")
-    seed_state = (lambda ts, j: ts) if one else _slice  # noqa: E731
+    seed_state = (lambda ts, j: ts) if one else seed_slice  # noqa: E731
     ckpts = {s: ckpt.Checkpoints(run_dirs[s] / ckpt.CHECKPOINT_DIR, keep=opts.keep, cleanup_tmp=True) for s in seeds}
     step = starts[seeds[0]]
     state_gb = sum(x.nbytes for x in jax.tree.leaves(ts)) / 1e9
@@ -474,15 +467,19 @@ def train_run(trainer, cfg: TrainConfig, run_dirs: dict, opts: RunOptions, resum
             prev, step = step, int(np.max(np.asarray(ts.step)))
             own = {s: summary if one else {k: np.asarray(v)[j] for k, v in summary.items()}
                    for j, s in enumerate(seeds)}
-            for j, s in enumerate(seeds):
-                bad = _nonfinite_quantity(own[s], seed_state(ts, j).agent)
-                if bad is not None:
-                    latest = ckpts[s].latest_step()
-                    kept = (f"the newest good checkpoint is step {latest} in {ckpts[s].directory}" if latest is not None
-                            else "no checkpoint was written yet")
-                    raise NonFinite(f"training diverged: non-finite {bad} at step {step} (the chunk of steps "
-                                    f"{prev}-{step}, seed {s}); stopped without logging or saving that chunk; "
-                                    f"{kept}")
+            # One pass over the (stacked) parameters each chunk; only a failure looks for its seed.
+            agent = ts.agent if one else None
+            bad = next(((s, b) for s in seeds if (b := _nonfinite_quantity(own[s], agent))), None)
+            if bad is None and not one and _nonfinite_quantity({}, ts.agent) is not None:
+                bad = next((s, b) for j, s in enumerate(seeds)
+                           if (b := _nonfinite_quantity({}, seed_slice(ts.agent, j))))
+            if bad is not None:
+                s, what = bad
+                latest = ckpts[s].latest_step()
+                kept = (f"the newest good checkpoint is step {latest} in {ckpts[s].directory}" if latest is not None
+                        else "no checkpoint was written yet")
+                raise NonFinite(f"training diverged: non-finite {what} at step {step} (the chunk of steps "
+                                f"{prev}-{step}, seed {s}); stopped without logging or saving that chunk; {kept}")
             updating = float(np.mean([float(own[s].get("updates", 1.0)) for s in seeds])) > 0
             (recent_updating if updating else recent).append(chunk_s)
             due = _crossed(prev, step, cfg.eval_every) or step >= cfg.steps
@@ -582,7 +579,9 @@ def evaluate_protocols(trainer, agent, key, episodes: int) -> dict:
     per-episode arrays and mean / std (what protocol.json holds)."""
     out = {}
     for name, dr in PROTOCOL_DR.items():
+        t0 = time.perf_counter()
         r = jax.device_get(evaluation(trainer.config, dr, episodes)(agent, key))
+        log(f"  {name}: {episodes} episodes in {time.perf_counter() - t0:.0f} s")  # minutes each on a CPU
         out[name] = {"mean": float(np.mean(r["return"])), "std": float(np.std(r["return"])),
                      "success_rate": float(np.mean(r["success"])), "contacts_mean": float(np.mean(r["contacts"])),
                      "episodes": episodes, **{k: np.asarray(v).tolist() for k, v in r.items()}}

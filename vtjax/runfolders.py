@@ -1,4 +1,4 @@
-"""Reading run folders: the ones `experiments/run.py` writes, and the older results layout.
+"""Reading run folders: the ones `experiments/run.py` writes, and learning_curve.py's results layout.
 
     runs = find_runs("runs")                 # every run folder under a root (or the root itself)
     run = runs[0]; run.task, run.variant, run.sensors, run.train_dr, run.column, run.seed_dirs
@@ -9,8 +9,9 @@ Two layouts are recognised:
 
 - run.py folders: config.json {"config": TrainConfig fields, "seeds": [...]}, metrics.jsonl /
   metrics.csv (one row per chunk, eval_return_mean at evaluations), eval.json (the final
-  evaluation), checkpoints/, seed_N/ subfolders when there are several seeds, and
-  evaluation.json once `experiments/evaluate.py` ran.
+  evaluation), policy.npz, checkpoints/, seed_N/ subfolders when there are several seeds,
+  protocol.json per seed with --protocol-episodes, and evaluation.json once
+  `experiments/evaluate.py` ran (without it, the protocol.json files give the Same / DR rows).
 - results folders of `experiments/learning_curve.py` (experiments/results/<task>/<variant>):
   a flat config.json {"task", "agent", "sensors", "steps", "seed", ...}, metrics.csv with
   eval_return / eval_return_std / eval_contacts columns, and eval.json, a list of every
@@ -35,7 +36,7 @@ import pathlib
 
 CONFIG_FILE, EVALUATION_FILE, EVAL_FILE = "config.json", "evaluation.json", "eval.json"
 METRICS_CSV, METRICS_JSONL = "metrics.csv", "metrics.jsonl"  # one row per chunk
-PROTOCOL_FILE = "protocol.json"  # learning_curve.py: the final agent under each protocol
+PROTOCOL_FILE = "protocol.json"  # a seed's final agent under each protocol (run.py, learning_curve.py)
 VIDEO_DIR = "videos"  # GIFs and mp4s: run.py's final evaluation, evaluate.py --videos
 # learning_curve.py's defaults: what a results folder whose config.json names no horizon / image size used
 RESULTS_HORIZON, RESULTS_IMAGE_SIZE = 500, 84
@@ -323,7 +324,7 @@ def mean_and_std(values) -> tuple[float, float]:
 
 
 def _metrics_rows(folder: pathlib.Path) -> list[dict]:
-    jsonl = folder / "metrics.jsonl"
+    jsonl = folder / METRICS_JSONL
     if jsonl.is_file():
         rows = []
         for line in jsonl.read_text().splitlines():
@@ -334,7 +335,7 @@ def _metrics_rows(folder: pathlib.Path) -> list[dict]:
             if isinstance(row, dict):
                 rows.append(row)
         return rows
-    path = folder / "metrics.csv"
+    path = folder / METRICS_CSV
     if path.is_file():
         with path.open(newline="") as f:
             return list(csv.DictReader(f))

@@ -20,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import typing
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -31,7 +30,7 @@ import vtjax
 from vtjax.agents import drqv2, frame_stack, replay
 from vtjax.agents.augment import camera_dropout
 from vtjax.agents.config import AgentConfig, make_config, validate
-from vtjax._checks import is_int
+from vtjax._checks import field_types, is_int
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,11 +89,6 @@ _POSITIVE_AGENT_INTS = ("feature_dim", "hidden_dim", "batch_size", "update_every
                         "num_train_steps")
 
 
-def _field_types(cls) -> dict:
-    hints = typing.get_type_hints(cls)
-    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
-
-
 def _check_ranges(cfg: TrainConfig) -> None:
     """Ranges, finiteness and the int32 limits of the device's counters: cheap, so a bad value
     never costs a compile."""
@@ -104,7 +98,7 @@ def _check_ranges(cfg: TrainConfig) -> None:
         if not ok:
             raise ValueError(message)
 
-    for types_, obj, prefix in ((_field_types(TrainConfig), cfg, ""), (_field_types(AgentConfig), a, "agent.")):
+    for types_, obj, prefix in ((field_types(TrainConfig), cfg, ""), (field_types(AgentConfig), a, "agent.")):
         for name, tp in types_.items():
             value = getattr(obj, name)
             if tp is int:
@@ -387,22 +381,24 @@ class MultiSeedTrainer(NamedTuple):
     evaluate: Callable[[drqv2.AgentState, jax.Array], dict]
 
 
-def _index(tree, i):
+def seed_slice(tree, i):
+    """Seed `i` of a tree whose leaves carry a leading seed axis."""
     return jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), tree)
 
 
-def _stack(trees):
+def stack_seeds(trees):
+    """Trees of one seed each, stacked along a new leading seed axis."""
     return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
 
 
 def init_seeds(trainer: Trainer, keys: jax.Array) -> TrainState:
     """`trainer.init` for each key of `keys[S]`, stacked along a leading seed axis."""
-    return _stack([trainer.init(keys[i]) for i in range(keys.shape[0])])
+    return stack_seeds([trainer.init(keys[i]) for i in range(keys.shape[0])])
 
 
 def evaluate_seeds(trainer: Trainer, agents: drqv2.AgentState, keys: jax.Array) -> dict:
     """`trainer.evaluate` of each seed's agent (leading axis S) with its key, stacked."""
-    return _stack([trainer.evaluate(jax.tree.map(lambda x: x[i], agents), keys[i]) for i in range(keys.shape[0])])
+    return stack_seeds([trainer.evaluate(seed_slice(agents, i), keys[i]) for i in range(keys.shape[0])])
 
 
 def seed_map(fn, stacked, *inputs):
@@ -413,12 +409,12 @@ def seed_map(fn, stacked, *inputs):
     `inputs` (also stacked over seeds) are read per seed and never written back.
     """
     seeds = jax.tree.leaves(stacked)[0].shape[0]
-    _, out_shape = jax.eval_shape(fn, _index(stacked, 0), *_index(inputs, 0))
+    _, out_shape = jax.eval_shape(fn, seed_slice(stacked, 0), *seed_slice(inputs, 0))
     outs = jax.tree.map(lambda a: jnp.zeros((seeds,) + a.shape, a.dtype), out_shape)
 
     def body(i, carry):
         stacked, outs = carry
-        new, out = fn(_index(stacked, i), *_index(inputs, i))
+        new, out = fn(seed_slice(stacked, i), *seed_slice(inputs, i))
         put = lambda xs, x: jax.lax.dynamic_update_index_in_dim(xs, x, i, 0)  # noqa: E731
         return jax.tree.map(put, stacked, new), jax.tree.map(put, outs, out)
 

@@ -135,11 +135,10 @@ def fake_make_train(cfg):
 def fake_make_multi_seed(trainer, seeds: int, layout: str = "chunks"):
     """make_multi_seed's interface over the stand-in: its host-side chunk (with the fault hooks)
     for each seed in turn, the states and summaries stacked."""
-    from vtjax.train import MultiSeedTrainer
+    from vtjax.train import MultiSeedTrainer, seed_slice, stack_seeds
 
     def train_chunk(stacked):
-        outs = [trainer.train_chunk(jax.tree.map(lambda x: x[i], stacked)) for i in range(seeds)]
-        return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+        return stack_seeds([trainer.train_chunk(seed_slice(stacked, i)) for i in range(seeds)])
 
     return MultiSeedTrainer(trainer=trainer, seeds=seeds, init=None, train_chunk=train_chunk, evaluate=None)
 
