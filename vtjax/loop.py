@@ -411,7 +411,8 @@ def train_run(trainer, cfg: TrainConfig, run_dirs: dict, opts: RunOptions, resum
     state_gb = sum(x.nbytes for x in jax.tree.leaves(ts)) / 1e9
     buffer = getattr(ts, "buffer", None)
     replay_gb = sum(x.nbytes for x in jax.tree.leaves(buffer)) / 1e9
-    slots = f"{buffer.reward.size // len(seeds):,} transitions per seed, " if buffer is not None else ""
+    each = "" if one else " per seed"
+    slots = f"{buffer.reward.size // len(seeds):,} transitions{each}, " if buffer is not None else ""
     log(f"{position}train state {state_gb:.2f} GB (replay {slots}{replay_gb:.2f} GB: agent.replay_capacity "
         f"{cfg.agent.replay_capacity:,} or what {cfg.steps:,} steps write, whichever is less), about what "
         f"{'each checkpoint writes' if one else 'the checkpoints write together'} before compression")
