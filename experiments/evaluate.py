@@ -43,7 +43,7 @@ from vtjax import checkpoint as ckpt
 from vtjax import train
 
 from vtjax.cli import Parser, UsageError, count, enable_compilation_cache, write_atomic, write_json
-from vtjax.runfolders import EVALUATION_FILE, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, VIDEO_DIR
+from vtjax.runfolders import EVALUATION_FILE, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, VIDEO_DIR, seed_dir
 
 PROG = "evaluate.py"
 CSV_FILE = "evaluation.csv"
@@ -91,10 +91,6 @@ class LoadedRun:
     missing: list  # seeds without any checkpoint
 
 
-def _seed_dirs(run_dir: pathlib.Path, seeds) -> dict:
-    return {seeds[0]: run_dir} if len(seeds) == 1 else {s: run_dir / f"seed_{s}" for s in seeds}
-
-
 def load_run(run_dir: pathlib.Path) -> LoadedRun:
     """Config, trainer and the newest agent of every seed; UsageError for anything unusable."""
     if not run_dir.exists():
@@ -111,7 +107,7 @@ def load_run(run_dir: pathlib.Path) -> LoadedRun:
     seeds = record.get("seeds") or [cfg.seed]
     if not isinstance(seeds, list) or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
         raise UsageError(f"{run_dir / ckpt.CONFIG_FILE}: \"seeds\" must be a list of integers, got {seeds!r}")
-    dirs = _seed_dirs(run_dir, seeds)
+    dirs = {s: seed_dir(run_dir, s) for s in seeds}
 
     # A seed's agent comes from its newest checkpoint, else (a run with --checkpoint-every 0, or
     # cut short before its first checkpoint) from the policy.npz of its newest evaluation.

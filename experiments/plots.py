@@ -2,7 +2,7 @@
 
     python experiments/plots.py runs/                                 # every run under runs/
     python experiments/plots.py runs/a runs/b --out figures --band std
-    python experiments/plots.py experiments/results/tactile_reach    # learning_curve.py results too
+    python experiments/plots.py experiments/results/tactile_reach    # the committed results
 
 Writes into --out (default: the single PATH given, else the current folder):
 - learning_curves_<task>.png (Fig. 5): evaluation return over agent steps, one line per run
@@ -12,15 +12,12 @@ Writes into --out (default: the single PATH given, else the current folder):
 - contacts_<task>.png (Fig. 4): tactile contact steps per training episode over agent steps
   (chunks in which an episode ended), same bands.
 - robustness_<task>.png (Fig. 6 and 7): for runs with a protocol evaluation (evaluation.json of
-  experiments/evaluate.py, or protocol.json of learning_curve.py), the return in Same, DR
+  experiments/evaluate.py, or the seeds' protocol.json of run.py --protocol-episodes), the return in Same, DR
   Dynamics and DR Visual of the best seed among those evaluated, mean with std error bars,
   grouped by run; each bar's label names the seed and step.
 
-PATHs may be run folders or folders holding them (searched recursively). Run folders of
-experiments/run.py (metrics.jsonl, seed_N/) and of experiments/learning_curve.py (metrics.csv,
-eval.json with every evaluation) both work; learning_curve.py folders of one experiment that
-differ only in --seed count as one run of several seeds. Exit status: 0 done, 2 bad input
-(nothing written).
+PATHs may be run folders of experiments/run.py or folders holding them (searched
+recursively). Exit status: 0 done, 2 bad input (nothing written).
 """
 
 from __future__ import annotations
@@ -37,7 +34,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vtjax.cli import Parser, UsageError  # noqa: E402
-from vtjax.runfolders import PAPER, PROTOCOL_LABELS, PROTOCOLS, TASK_LABELS, Run, find_runs, merge_seeds  # noqa: E402
+from vtjax.runfolders import COLUMNS, PAPER, PROTOCOL_LABELS, PROTOCOLS, TASK_LABELS, Run, find_runs  # noqa: E402
 
 PROG = "plots.py"
 BANDS = ("minmax", "std")
@@ -180,11 +177,12 @@ def _run(argv) -> int:
     for path in args.paths:
         if not path.is_dir():
             raise UsageError(f"no folder {path}")
-        found = find_runs(path, merge=False)
+        found = find_runs(path)
         if not found:
-            raise UsageError(f"no run folder (a config.json of experiments/run.py or learning_curve.py) under {path}")
+            raise UsageError(f"no run folder (a config.json of experiments/run.py) under {path}")
         runs += [r for r in found if r.path not in {x.path for x in runs}]
-    runs = merge_seeds(runs)  # one-seed results folders of one experiment, across all PATHs
+    order = {c.key: i for i, c in enumerate(COLUMNS)}
+    runs.sort(key=lambda r: (order.get(r.column, len(order)), str(r.path)))  # the paper's column order and colours
     out = args.out if args.out is not None else (args.paths[0] if len(args.paths) == 1 else pathlib.Path("."))
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} is not a folder")

@@ -5,13 +5,13 @@
     python experiments/run.py --preset quick --out runs/smoke        # whole pipeline in minutes
     python experiments/run.py --resume runs/smoke --steps 8000       # continue a run
 
-Run folder: config.json (the resolved config, package versions, command lines),
-metrics.csv + metrics.jsonl (one row per chunk), eval.json (the final evaluation, per
-episode), tb/ (TensorBoard event files), checkpoints/ (the newest few) and videos/ (the
-final evaluation's first --videos episodes as GIFs, camera beside the tactile imprints, and as mp4s
-where imageio-ffmpeg is installed). With several
-seeds, each seed is a run folder seed_N inside --out; the seeds train together in one compiled
-program (--seed-layout).
+Run folder (vtjax.runfolders): config.json (the resolved config, the seeds, package versions,
+command lines), eval.json (the seeds' final evaluations in brief) and one folder seed_<n>/ per
+seed, also for one seed, holding metrics.csv + metrics.jsonl (one row per chunk), eval.json
+(the final evaluation, per episode), policy.npz, tb/ (TensorBoard event files), checkpoints/
+(the newest few) and videos/ (the final evaluation's first --videos episodes as GIFs, camera
+beside the tactile imprints, and as mp4s where imageio-ffmpeg is installed). Several seeds
+train together in one compiled program (--seed-layout).
 
 Reliability: every input is validated before anything is built or written (exit status 2);
 a replay that does not fit the memory is refused up front; checkpoints are atomic and a
@@ -50,7 +50,7 @@ from vtjax.train import INT32_MAX, MULTI_SEED_LAYOUTS, TrainConfig, check_config
 
 from vtjax.cli import (AGENT_TYPES, TRAIN_SETTABLE, TRAIN_TYPES, Parser, UsageError, count,
                        enable_compilation_cache, parse_set, write_json)
-from vtjax.runfolders import EVAL_FILE, VIDEO_DIR
+from vtjax.runfolders import EVAL_FILE, VIDEO_DIR, seed_dir
 from vtjax._checks import is_int
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -141,8 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "with --resume, a larger value continues training to it")
     p.add_argument("--seeds", type=_seeds,
                    help="a count (3: seeds 0,1,2) or a comma list (0,4; one seed s: 's,'); several seeds train "
-                        "together in one compiled program, each in its own run folder <out>/seed_N (default: one "
-                        f"seed, the config's seed ({d.seed}), files directly in <out>)")
+                        "together in one compiled program (default: one seed, the config's seed "
+                        f"({d.seed})); each seed's files are in <out>/seed_<n>")
     p.add_argument("--seed-layout", choices=MULTI_SEED_LAYOUTS,
                    help="how several seeds share the program: chunks (each seed's chunk in turn: every seed "
                         "computes what it would alone), interleaved (all seeds' envs stepped as one batch, then "
@@ -161,15 +161,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint-every", type=_non_negative_int,
                    help="agent steps between checkpoints, checked at chunk ends; the last step is always "
                         "saved; 0: none, except the one a signal asks for (each evaluation still writes the "
-                        "policy, <run>/policy.npz, so the run can be evaluated) (default: --eval-every)")
+                        "policy, <out>/seed_<n>/policy.npz, so the run can be evaluated) (default: --eval-every)")
     p.add_argument("--protocol-episodes", type=_non_negative_int,
                    help="after training, evaluate each seed's final agent this many episodes under each "
-                        "protocol (Same, DR Dynamics, DR Visual) into <run>/protocol.json; 0: none (default: 0)")
+                        "protocol (Same, DR Dynamics, DR Visual) into <out>/seed_<n>/protocol.json; 0: none (default: 0)")
     p.add_argument("--keep-checkpoints", type=_positive_int,
                    help="checkpoints kept, newest first (default: 3, or the run's with --resume)")
     p.add_argument("--videos", type=_non_negative_int,
                    help="episodes of the final evaluation (the first N, at most --eval-episodes) written as GIFs "
-                        f"to <run>/{VIDEO_DIR}/final_step<S>_ep<i>.gif, the camera view beside the tactile imprints "
+                        f"to <out>/seed_<n>/{VIDEO_DIR}/final_step<S>_ep<i>.gif, the camera view beside the tactile imprints "
                         "(and .mp4 with imageio-ffmpeg), by each seed that trains in this command; 0: none (default: 1, or the run's with --resume)")
     p.add_argument("--out", type=pathlib.Path,
                    help="run folder, which must not exist yet unless --resume "
@@ -356,8 +356,6 @@ def _config_record(cfg: TrainConfig, seeds, opts: loop.RunOptions, preset: str |
     }
 
 
-def _seed_dirs(out: pathlib.Path, seeds) -> list[pathlib.Path]:
-    return [out] if len(seeds) == 1 else [out / f"seed_{s}" for s in seeds]
 
 
 def _check_record(record: dict, out: pathlib.Path) -> None:
@@ -415,16 +413,11 @@ def _prepare_resume(args, out: pathlib.Path):
     if changed:
         raise UsageError(f"--resume continues {out} with its saved config; only --steps may change, but these "
                          f"differ: {'; '.join(changed)}")
-    dirs = _seed_dirs(out, seeds)
+    dirs = [seed_dir(out, s) for s in seeds]
     any_ckpt = False
     fresh = (f"the run stopped before its first checkpoint, so there is nothing to resume: start it again with "
              f"another --out (or delete {out})")
     for d in dirs:
-        if d != out and (d / ckpt.CONFIG_FILE).exists():
-            try:
-                ckpt.read_run_config(d)
-            except ckpt.CheckpointError as e:
-                raise UsageError(f"--resume: {e}") from None
         if not (d / ckpt.CHECKPOINT_DIR).is_dir():
             if len(dirs) == 1:
                 raise UsageError(f"--resume: no checkpoint in {d / ckpt.CHECKPOINT_DIR}; {fresh}")
@@ -519,7 +512,7 @@ def _run(argv, stop: loop.StopFlag | None = None) -> int:
     # Everything is validated: files are written from here on, each run folder's only once its
     # state is ready (a resume whose checkpoint turns out unreadable leaves the folder as it was).
     tb = loop.tb_status()
-    dirs = _seed_dirs(out, seeds)
+    dirs = [seed_dir(out, s) for s in seeds]
     now = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
     preset = args.preset or "paper"
 
@@ -562,15 +555,7 @@ def _run(argv, stop: loop.StopFlag | None = None) -> int:
 
     def on_start(seed):
         write_top()
-        run_dir = folder_of[seed]
-        if run_dir != out:
-            run_dir.mkdir(exist_ok=True)
-            seed_file = run_dir / ckpt.CONFIG_FILE
-            if resumed[seed] and seed_file.exists():
-                rec = updated(json.loads(seed_file.read_text()))
-            else:
-                rec = _config_record(dataclasses.replace(cfg, seed=seed), (seed,), opts, preset, tb)
-            write_json(seed_file, rec)
+        folder_of[seed].mkdir(exist_ok=True)
 
     try:
         for i, group in enumerate(groups.values()):
@@ -589,14 +574,13 @@ def _run(argv, stop: loop.StopFlag | None = None) -> int:
         e.written = top_written
         raise
     finals = {seed: finals[seed] for seed in seeds}  # in the seeds' order
-    if len(seeds) > 1:
-        returns = [f["return_mean"] for f in finals.values()]
-        write_json(out / EVAL_FILE, {
-            "step": max(f["step"] for f in finals.values()), "seeds": list(seeds),
-            "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
-            "success_rate": float(np.mean([f["success_rate"] for f in finals.values()])),
-            "per_seed": {str(s): {k: f[k] for k in ("return_mean", "return_std", "success_rate", "contacts_mean")}
-                         for s, f in finals.items()}})
+    returns = [f["return_mean"] for f in finals.values()]
+    write_json(out / EVAL_FILE, {
+        "step": max(f["step"] for f in finals.values()), "seeds": list(seeds),
+        "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
+        "success_rate": float(np.mean([f["success_rate"] for f in finals.values()])),
+        "per_seed": {str(s): {k: f[k] for k in ("return_mean", "return_std", "success_rate", "contacts_mean")}
+                     for s, f in finals.items()}})
     for seed, f in finals.items():
         loop.log(f"seed {seed}: final eval at step {f['step']}: return {f['return_mean']:.2f} ± "
                  f"{f['return_std']:.2f}, success {f['success_rate']:.2f}")

@@ -5,17 +5,15 @@
         --run --seeds 5 --steps 500000                        # train and evaluate the missing cells first
     python experiments/table1.py runs/ --run --dry-run -- --num-envs 16   # print the commands only
 
-Every run folder under ROOT (experiments/run.py's, or experiments/learning_curve.py's results
-layout) is placed by its config.json: task, sensors, agent variant and training DR pick its
-column (the paper's twelve, `--columns` lists their keys). Rows, per task: "Training" (all
+Every run folder under ROOT (experiments/run.py's) is placed by its config.json: task, sensors,
+agent variant and training DR pick its column (the paper's twelve, `--columns` lists their keys). Rows, per task: "Training" (all
 seeds x 5 episodes, mean ± std over every episode) and the best seed x 10 episodes in Same,
 DR Dynamics and DR Visual, all from the run's evaluation.json (experiments/evaluate.py).
 Each row has a "vtjax" line and a "paper" line. A cell without a run or an evaluation is
-"—", with a note that says why. A results-layout run (experiments/learning_curve.py: one folder
-per seed; folders of one experiment that differ only in the seed form one run) fills the
-Training row from each seed's last evaluation in eval.json and the Same / DR rows from the
-protocol.json of its best seed, when there is one, and says so. When several runs fit one cell,
-the one with the most training steps (then seeds, then the newest) is used.
+"—", with a note that says why. A run without evaluation.json whose seeds wrote protocol.json
+(run.py --protocol-episodes) fills the Training row from each seed's final eval.json and the
+Same / DR rows from the protocol.json of its best seed, and says so. When several runs fit one
+cell, the one with the most training steps (then seeds, then the newest) is used.
 
 --run launches, for each requested cell without a run, `run.py --task T --agent V --sensors S
 [--dr D] --out ROOT/T/<column>` (with --steps, --seeds and the arguments after `--`), and then
@@ -35,8 +33,9 @@ import subprocess
 import sys
 
 from vtjax.cli import Parser, UsageError, count, write_atomic
-from vtjax.runfolders import (COLUMN_BY_KEY, COLUMNS, EVALUATION_FILE, PAPER, PROTOCOL_LABELS, TASK_LABELS, Run,
-                              find_runs)
+from vtjax.checkpoint import CHECKPOINT_DIR, POLICY_FILE
+from vtjax.runfolders import (COLUMN_BY_KEY, COLUMNS, EVAL_FILE, EVALUATION_FILE, PAPER, PROTOCOL_FILE, PROTOCOL_LABELS,
+                              TASK_LABELS, Run, find_runs)
 
 HERE = pathlib.Path(__file__).resolve().parent
 
@@ -89,12 +88,30 @@ def _fmt(mean: float, std: float) -> str:
     return f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
+def _evaluable(run: Run) -> bool:
+    """Whether evaluate.py has an agent to load: some seed's checkpoints or policy."""
+    return any((d / CHECKPOINT_DIR).is_dir() or (d / POLICY_FILE).is_file() for d in run.seed_dirs)
+
+
 def _run_rank(run: Run):
     try:
         created = (run.path / "config.json").stat().st_mtime
     except OSError:
         created = 0.0
-    return (run.steps or 0, len(run.seeds), run.layout == "run", created, str(run.path))
+    return (run.steps or 0, len(run.seeds), created, str(run.path))
+
+
+def _protocol_source(run: Run, evaluation: dict) -> str:
+    """Which seed's protocol.json gave the Same / DR rows, and why that one."""
+    best, with_protocol = evaluation.get("best_seed"), evaluation.get("protocol_seeds") or []
+    if len(run.seeds) == 1:
+        return f"its {PROTOCOL_FILE} (one seed, no best-seed choice)"
+    without = ", ".join(str(s) for s in run.seeds if s not in with_protocol)
+    if len(with_protocol) == 1:
+        return f"the {PROTOCOL_FILE} of seed {best}, the only seed with one ({without} without one, so no best-seed choice)"
+    among = (f" among the seeds with a {PROTOCOL_FILE}: {', '.join(map(str, with_protocol))}; {without} without one"
+             if without else "")
+    return f"the {PROTOCOL_FILE} of the best seed ({best}, highest last evaluation{among})"
 
 
 def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
@@ -143,42 +160,19 @@ def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
                                            "episodes": v.get("episodes"), "seeds": 1, "steps": str(v.get("step")),
                                            "success_rate": v.get("success_rate"), "run": str(run.path),
                                            "best_seed": v.get("seed")}
-            if run.layout == "results":
-                folders = ", ".join(str(d) for d in run.seed_dirs)
-                with_protocol = evaluation.get("protocol_seeds") or []
-                if len(run.seed_dirs) == 1:
-                    rows_from = ("Same/DR rows from protocol.json (that seed, no best-seed choice)" if with_protocol
-                                 else "no protocol.json, so no Same/DR rows")
-                    notes.append(f"{where}: {folders} (experiments/learning_curve.py), 1 seed at step "
-                                 f"{evaluation.get('best_step') or '/'.join(map(str, steps))}: Training row from its "
-                                 f"last evaluation in eval.json, {rows_from}")
-                else:
-                    without = ", ".join(str(s) for s in run.seeds if s not in with_protocol)
-                    if len(with_protocol) == 1 and without:
-                        rows_from = (f"Same/DR rows from the protocol.json of seed {evaluation.get('best_seed')}, the "
-                                     f"only seed with one ({without} without one, so no best-seed choice)")
-                    elif with_protocol:
-                        among = "" if not without else (" among the seeds with a protocol.json: "
-                                                         + ", ".join(map(str, with_protocol)) + "; " + without
-                                                         + " without one")
-                        rows_from = (f"Same/DR rows from the protocol.json of the best seed "
-                                     f"({evaluation.get('best_seed')}, highest last evaluation{among})")
-                    else:
-                        rows_from = "no seed has a protocol.json, so no Same/DR rows"
-                    at = ", ".join(f"{v.get('step')} (seed {s})" for s, v in (evaluation.get("seeds") or {}).items()
-                                   if isinstance(v, dict))
-                    notes.append(f"{where}: {folders} (experiments/learning_curve.py, one folder per seed), "
-                                 f"{n_seeds} seeds, last evaluations at steps {at}: Training row from each "
-                                 f"seed's last evaluation in eval.json, {rows_from}")
+            if evaluation.get("source") == PROTOCOL_FILE:
+                notes.append(f"{where}: {run.path}, {n_seeds} seed{'s' if n_seeds != 1 else ''}, last evaluations at steps "
+                             + ", ".join(f"{v.get('step')} (seed {s})" for s, v in (evaluation.get("seeds") or {}).items()
+                                         if isinstance(v, dict))
+                             + f": Training row from each seed's {EVAL_FILE}, Same/DR rows from "
+                             + _protocol_source(run, evaluation))
             else:
                 notes.append(f"{where}: {run.path}, {n_seeds} seed(s) at step {'/'.join(map(str, steps))} "
                              f"(paper: 5 seeds at 500000), best seed {evaluation.get('best_seed')}")
             missing = [PROTOCOL_LABELS[p] for p in ROWS[1:] if p not in (evaluation.get("protocols") or {})]
-            if missing and run.layout == "run":
+            if missing:
                 notes.append(f"{where}: not evaluated under {', '.join(missing)}: python experiments/evaluate.py "
                              f"{run.path} --protocol all")
-        elif run.layout == "results":
-            notes.append(f"{where}: {run.path} has no evaluation")
         else:
             notes.append(f"{where}: {run.path} not evaluated yet: python experiments/evaluate.py {run.path}")
     return cells, notes, chosen
@@ -314,7 +308,7 @@ def launch(args, chosen: dict) -> tuple[list[list[str]], int]:
                     failures += 1
                     print(f"{PROG}: training {task} {c} failed; see above", file=sys.stderr)
                     continue
-            elif run.layout != "run" or (folder / EVALUATION_FILE).exists():
+            elif (folder / EVALUATION_FILE).exists() or not _evaluable(run):
                 continue
             cmd = ["python", "experiments/evaluate.py", str(folder), "--protocol", "all", "--episodes",
                    str(args.episodes), "--best-episodes", str(args.best_episodes)]

@@ -93,8 +93,7 @@ def pytest_configure(config):
 # own, as with --dist loadfile. The two shared groups go first, so they start on different workers.
 SHARED_GROUPS = {
     "tiny-runs": ("tests/experiments/test_run.py", "tests/experiments/test_evaluate.py",
-                  "tests/experiments/test_table1.py", "tests/experiments/test_plots.py",
-                  "tests/experiments/test_learning_curve.py", "tests/experiments/test_learning_curve_seeds.py"),
+                  "tests/experiments/test_table1.py", "tests/experiments/test_plots.py"),
     "env-programs": ("tests/envs/test_base.py", "tests/envs/test_scripted.py", "tests/envs/test_dr.py",
                      "tests/envs/test_osc.py", "tests/envs/test_tasks.py"),
 }

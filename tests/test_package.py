@@ -80,7 +80,7 @@ def test_the_library_has_no_import_cycles():
 def test_the_library_imports_no_script_and_no_script_imports_another():
     experiments = {p.stem: p for p in (ROOT / "experiments").glob("*.py")}
     scripts = {name for name, p in experiments.items() if "__main__" in p.read_text()}
-    assert {"run", "evaluate", "table1", "plots", "learning_curve"} <= scripts
+    assert {"run", "evaluate", "table1", "plots"} <= scripts
     for path in _modules("vtjax").values():
         names = {mod.split(".")[0] for mod, _ in _imports(path, top_level_only=False)}
         assert not names & set(experiments), (path, names & set(experiments))

@@ -45,9 +45,8 @@ import orbax.checkpoint as ocp
 from vtjax.agents import replay
 from vtjax.agents.config import VARIANTS, AgentConfig
 from vtjax._checks import field_types, is_int
+from vtjax.runfolders import CHECKPOINT_DIR, CONFIG_FILE, POLICY_FILE, seed_dir
 
-CONFIG_FILE = "config.json"
-CHECKPOINT_DIR = "checkpoints"
 _COMMITTED = "_CHECKPOINT_METADATA"  # written into a step folder before orbax renames it into place
 
 
@@ -526,34 +525,35 @@ class LoadedAgent(NamedTuple):
     step: int
 
 
-def load_agent(run_dir: str | pathlib.Path, step: int | None = None) -> LoadedAgent:
-    """The agent of a run folder's newest checkpoint (or `step`), with its config and a trainer.
+def load_agent(run_dir: str | pathlib.Path, step: int | None = None, seed: int | None = None) -> LoadedAgent:
+    """The agent of a run folder's newest checkpoint (or `step`) of `seed` (needed only when the
+    run has several seeds), with its config and a trainer.
 
         loaded = load_agent("runs/tactile_reach-mp_drqv2-20250101-120000")
         result = loaded.trainer.evaluate(loaded.agent, jax.random.key(0))   # per-episode arrays
 
-    Only the agent is read, not the replay. For a run of several seeds pass its seed_N folder.
+    Only the agent is read, not the replay.
     """
     from vtjax.train import make_train
 
     run_dir = pathlib.Path(run_dir)
     data = read_run_config(run_dir)
-    seeds = data.get("seeds", [])
-    if len(seeds) > 1:
-        raise CheckpointError(f"{run_dir} holds seeds {seeds}; load one of "
-                              f"{', '.join(str(run_dir / f'seed_{s}') for s in seeds)}")
     try:
         cfg = config_from_dict(data["config"])
     except (ValueError, TypeError) as e:
         raise CheckpointError(f"{run_dir / CONFIG_FILE}: {e}") from None
+    seeds = data.get("seeds") or [cfg.seed]
+    if seed is None and len(seeds) > 1:
+        raise CheckpointError(f"{run_dir} holds seeds {seeds}; pass seed= one of them")
+    seed = seeds[0] if seed is None else seed
+    if seed not in seeds:
+        raise CheckpointError(f"{run_dir} has no seed {seed}; its seeds: {seeds}")
+    cfg = dataclasses.replace(cfg, seed=seed)
     trainer = make_train(cfg)
     template = jax.eval_shape(trainer.init, jax.random.key(cfg.seed)).agent
-    with Checkpoints(run_dir / CHECKPOINT_DIR, create=False) as ckpts:
+    with Checkpoints(seed_dir(run_dir, seed) / CHECKPOINT_DIR, create=False) as ckpts:
         agent, meta = ckpts.restore_agent(template, step)
     return LoadedAgent(config=cfg, trainer=trainer, agent=agent, step=int(meta["step"]))
-
-
-POLICY_FILE = "policy.npz"
 
 
 def save_policy(path: str | pathlib.Path, agent, step: int) -> None:
@@ -561,8 +561,8 @@ def save_policy(path: str | pathlib.Path, agent, step: int) -> None:
     one .npz file, atomically: a crash mid-write leaves the previous file, never a partial one.
 
     A fraction of a whole checkpoint (TactileReach, camera + tactile: 19 MiB against 152 MiB for
-    the agent with its critic and Adam states), for runs that keep no checkpoints, such as
-    experiments/learning_curve.py. `load_policy` reads it back.
+    the agent with its critic and Adam states), for runs that keep no checkpoints
+    (run.py --checkpoint-every 0). `load_policy` reads it back.
     """
     from vtjax.agents.drqv2 import policy_only
 

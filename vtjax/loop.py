@@ -239,7 +239,7 @@ class RunOptions:
     checkpoint_every: int
     keep: int
     command: list[str]
-    videos: int = 0  # episodes of the final evaluation written as videos to <run>/videos/
+    videos: int = 0  # episodes of the final evaluation written as videos to <seed folder>/videos/
     seed_layout: str = "chunks"  # how several seeds share one program (vtjax.train.MULTI_SEED_LAYOUTS)
     protocol_episodes: int = 0  # episodes of each protocol for each seed's final agent (protocol.json)
 

@@ -1,25 +1,16 @@
-"""Reading run folders: the ones `experiments/run.py` writes, and learning_curve.py's results layout.
+"""Run folders: the one layout that `experiments/run.py` writes and every reader uses.
 
     runs = find_runs("runs")                 # every run folder under a root (or the root itself)
     run = runs[0]; run.task, run.variant, run.sensors, run.train_dr, run.column, run.seed_dirs
     run.evaluation                           # evaluation.json (experiments/evaluate.py) or None
     run.curves()                             # per seed: eval return/contacts over steps
 
-Two layouts are recognised:
-
-- run.py folders: config.json {"config": TrainConfig fields, "seeds": [...]}, metrics.jsonl /
-  metrics.csv (one row per chunk, eval_return_mean at evaluations), eval.json (the final
-  evaluation), policy.npz, checkpoints/, seed_N/ subfolders when there are several seeds,
-  protocol.json per seed with --protocol-episodes, and evaluation.json once
-  `experiments/evaluate.py` ran (without it, the protocol.json files give the Same / DR rows).
-- results folders of `experiments/learning_curve.py` (experiments/results/<task>/<variant>):
-  a flat config.json {"task", "agent", "sensors", "steps", "seed", ...}, metrics.csv with
-  eval_return / eval_return_std / eval_contacts columns, and eval.json, a list of every
-  evaluation {"step", "return": [...], "success": [...], "contacts": [...]}, and protocol.json
-  (the final agent of its one seed under Same, DR Dynamics and DR Visual) when it ran them.
-  One folder holds one seed; `find_runs` joins the folders of one experiment that differ only
-  in the seed into one run of several seeds (`run.seed_dirs` lists them): its Training row is
-  every seed's last evaluation, its Same / DR rows the best seed's protocol.json.
+A run folder holds config.json {"config": TrainConfig fields, "seeds": [...]} and, once
+`experiments/evaluate.py` ran, evaluation.json. Each seed has its folder `seed_<n>/`
+(`seed_dir`), also when there is one seed: metrics.jsonl / metrics.csv (one row per chunk,
+eval_return_mean at evaluations), eval.json (the final evaluation), policy.npz, checkpoints/,
+protocol.json (the final agent under each protocol, with --protocol-episodes), tb/ and videos/.
+Without evaluation.json, the seeds' eval.json and protocol.json give the Table I rows.
 
 Table I columns (the paper's, left to right) are named by (sensors, agent variant, train DR);
 `column_of` maps a run to its column key, or None for a combination the table has no column for.
@@ -36,10 +27,9 @@ import pathlib
 
 CONFIG_FILE, EVALUATION_FILE, EVAL_FILE = "config.json", "evaluation.json", "eval.json"
 METRICS_CSV, METRICS_JSONL = "metrics.csv", "metrics.jsonl"  # one row per chunk
-PROTOCOL_FILE = "protocol.json"  # a seed's final agent under each protocol (run.py, learning_curve.py)
+CHECKPOINT_DIR, POLICY_FILE = "checkpoints", "policy.npz"  # vtjax.checkpoint writes both
+PROTOCOL_FILE = "protocol.json"  # a seed's final agent under each protocol (run.py --protocol-episodes)
 VIDEO_DIR = "videos"  # GIFs and mp4s: run.py's final evaluation, evaluate.py --videos
-# learning_curve.py's defaults: what a results folder whose config.json names no horizon / image size used
-RESULTS_HORIZON, RESULTS_IMAGE_SIZE = 500, 84
 VTP = ("camera", "tactile", "proprio")
 VP = ("camera", "proprio")
 TP = ("tactile", "proprio")
@@ -142,6 +132,11 @@ def column_of(sensors, variant: str, train_dr) -> str | None:
     return None
 
 
+def seed_dir(run_dir: str | pathlib.Path, seed: int) -> pathlib.Path:
+    """A seed's folder in a run folder."""
+    return pathlib.Path(run_dir) / f"seed_{seed}"
+
+
 def _read_json(path: pathlib.Path):
     try:
         return json.loads(path.read_text())
@@ -175,7 +170,6 @@ class Curve:
 @dataclasses.dataclass
 class Run:
     path: pathlib.Path
-    layout: str  # "run" (run.py) or "results" (learning_curve.py)
     task: str
     variant: str
     sensors: tuple[str, ...]
@@ -184,7 +178,6 @@ class Run:
     seeds: tuple[int, ...]
     horizon: int | None
     config: dict
-    folders: tuple[pathlib.Path, ...] = ()  # results layout, several seeds: one folder per seed
 
     @property
     def column(self) -> str | None:
@@ -197,27 +190,24 @@ class Run:
 
     @property
     def seed_dirs(self) -> list[pathlib.Path]:
-        if self.layout == "run" and len(self.seeds) > 1:
-            return [self.path / f"seed_{s}" for s in self.seeds]
-        return list(self.folders) or [self.path]
+        return [seed_dir(self.path, s) for s in self.seeds]
 
     @property
     def evaluation(self) -> dict | None:
-        """evaluation.json; for the results layout without one, the same shape built from its
-        eval.json and, where they exist, its protocol.json (learning_curve.py's final agent under
-        each protocol; without any, `protocols` is empty)."""
+        """evaluation.json; without one, the same shape built from the seeds' eval.json and
+        protocol.json, or None when no seed has a protocol.json (evaluate.py makes the
+        evaluation.json)."""
         data = _read_json(self.path / EVALUATION_FILE)
         if isinstance(data, dict):
             return data
-        if self.layout == "run" and not any((d / PROTOCOL_FILE).is_file() for d in self.seed_dirs):
-            return None  # a run.py folder without protocols: evaluate.py makes its evaluation.json
+        if not any((d / PROTOCOL_FILE).is_file() for d in self.seed_dirs):
+            return None
         return self._built_evaluation()
 
-    def _built_evaluation(self) -> dict | None:
+    def _built_evaluation(self) -> dict:
         """All seeds' last evaluations as the Training row; the Same / DR rows from the
         protocol.json of the best seed (highest mean return in its last evaluation) among the
-        seeds that have one (run.py --protocol-episodes, learning_curve.py), none when no seed
-        has one. None: neither an evaluation nor a protocol.json in any seed."""
+        seeds that have one (run.py --protocol-episodes)."""
         per_seed = {}  # seed -> (last evaluation's returns, its step, protocol.json or None)
         for seed, folder in zip(self.seeds, self.seed_dirs):
             last = _last_evaluation(folder) or {}
@@ -225,11 +215,9 @@ class Run:
             proto = _read_json(folder / PROTOCOL_FILE)
             per_seed[seed] = (ret, last.get("step"), proto if isinstance(proto, dict) else None)
         with_protocol = [s for s, (_, _, proto) in per_seed.items() if proto is not None]
-        if not with_protocol and not any(ret for ret, _, _ in per_seed.values()):
-            return None
-        best = max(with_protocol or per_seed,
+        best = max(with_protocol,
                    key=lambda s: mean_and_std(per_seed[s][0])[0] if per_seed[s][0] else -math.inf)
-        proto = per_seed[best][2] or {}
+        proto = per_seed[best][2]
         seed, step = proto.get("seed", best), proto.get("step")
         protocols = {}
         for p in PROTOCOLS:
@@ -252,8 +240,7 @@ class Run:
             training = {"seeds": [s for s, (ret, _, _) in per_seed.items() if ret], "episodes": len(every),
                         "episodes_per_seed": len(per_seed[best][0]), "return_mean": mean,
                         "return_std": std, "success_rate": None}
-        return {"source": PROTOCOL_FILE if with_protocol else EVAL_FILE, "task": self.task, "agent": self.variant, "training": training,
-                "seeds": seeds, "best_seed": seed, "best_step": step, "protocols": protocols,
+        return {"source": PROTOCOL_FILE, "task": self.task, "agent": self.variant, "training": training, "seeds": seeds, "best_seed": seed, "best_step": step, "protocols": protocols,
                 "protocol_seeds": sorted(with_protocol)}
 
     def curves(self) -> list[Curve]:
@@ -264,41 +251,23 @@ class Run:
         rows = _metrics_rows(folder)
         if not rows:
             return None
-        ret_key = "eval_return_mean" if any("eval_return_mean" in r for r in rows) else "eval_return"
-        con_key = "eval_contacts_mean" if any("eval_contacts_mean" in r for r in rows) else "eval_contacts"
         c = Curve([], [], [], [], [], [], [])
         for r in rows:
             step = _num(r.get("step"))
             if step is None:
                 continue
-            ret = _num(r.get(ret_key))
+            ret = _num(r.get("eval_return_mean"))
             if ret is not None:
                 c.eval_steps.append(step)
                 c.eval_return.append(ret)
                 c.eval_return_std.append(_num(r.get("eval_return_std")) or 0.0)
-                c.eval_contacts.append(_num(r.get(con_key)))
+                c.eval_contacts.append(_num(r.get("eval_contacts_mean")))
             episodes = _num(r.get("train_episodes"))
             contacts = _num(r.get("train_episode_contacts"))
             if episodes and contacts is not None:
                 c.train_steps.append(step)
                 c.train_contacts.append(contacts)
                 c.train_return.append(_num(r.get("train_episode_return")))
-        if self.layout == "results" and not c.eval_steps:
-            c = self._curve_from_eval_list(folder, c)
-        return c
-
-    def _curve_from_eval_list(self, folder: pathlib.Path, c: Curve) -> Curve:
-        evals = _read_json(folder / EVAL_FILE)
-        if isinstance(evals, list):
-            for e in evals:
-                if isinstance(e, dict) and "step" in e and e.get("return"):
-                    ret = [float(x) for x in e["return"]]
-                    c.eval_steps.append(float(e["step"]))
-                    mean, std = mean_and_std(ret)
-                    c.eval_return.append(mean)
-                    c.eval_return_std.append(std)
-                    con = e.get("contacts") or []
-                    c.eval_contacts.append(sum(con) / len(con) if con else None)
         return c
 
     def final_evaluations(self) -> list[dict]:
@@ -307,11 +276,8 @@ class Run:
 
 
 def _last_evaluation(folder: pathlib.Path) -> dict | None:
-    """A seed folder's last evaluation as {"step", "return": [...], ...}: eval.json is run.py's
-    final evaluation (a dict with "per_episode") or learning_curve.py's list of evaluations."""
+    """A seed folder's last evaluation as {"step", "return": [...], ...}, from its eval.json."""
     data = _read_json(folder / EVAL_FILE)
-    if isinstance(data, list) and data and isinstance(data[-1], dict):
-        return data[-1]
     if isinstance(data, dict) and isinstance(data.get("per_episode"), dict):
         return {"step": data.get("step"), **data["per_episode"]}
     return None
@@ -343,35 +309,22 @@ def _metrics_rows(folder: pathlib.Path) -> list[dict]:
 
 
 def read_run(path: str | pathlib.Path) -> Run | None:
-    """The run in `path` (either layout), or None if its config.json is not a run's."""
+    """The run in `path`, or None if its config.json is not a run's."""
     path = pathlib.Path(path)
     data = _read_json(path / CONFIG_FILE)
-    if not isinstance(data, dict):
+    if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
         return None
-    if isinstance(data.get("config"), dict):
-        cfg = data["config"]
-        agent = cfg.get("agent") if isinstance(cfg.get("agent"), dict) else {}
-        variant = agent.get("variant", "mp_drqv2")
-        seeds = tuple(int(s) for s in data.get("seeds") or [cfg.get("seed", 0)])
-        return Run(path=path, layout="run", task=cfg.get("task", "tactile_reach"), variant=variant,
-                   sensors=tuple(cfg.get("sensors") or VTP), train_dr=agent.get("train_dr"),
-                   steps=agent.get("num_train_steps"), seeds=seeds, horizon=cfg.get("horizon"), config=data)
-    if isinstance(data.get("task"), str) and isinstance(data.get("agent"), str):
-        sensors = data.get("sensors", ",".join(VTP))
-        sensors = tuple(s for s in (sensors.replace("+", ",").split(",") if isinstance(sensors, str) else sensors)
-                        if s)
-        variant = data["agent"]
-        train_dr = data.get("dr", _DR_VARIANTS.get(variant))
-        return Run(path=path, layout="results", task=data["task"], variant=variant, sensors=sensors,
-                   train_dr=None if train_dr in (None, "none") else train_dr, steps=data.get("steps"),
-                   seeds=(int(data.get("seed", 0)),), horizon=data.get("horizon", RESULTS_HORIZON), config=data)
-    return None
+    cfg = data["config"]
+    agent = cfg.get("agent") if isinstance(cfg.get("agent"), dict) else {}
+    seeds = tuple(int(s) for s in data.get("seeds") or [cfg.get("seed", 0)])
+    return Run(path=path, task=cfg.get("task", "tactile_reach"), variant=agent.get("variant", "mp_drqv2"),
+               sensors=tuple(cfg.get("sensors") or VTP), train_dr=agent.get("train_dr"),
+               steps=agent.get("num_train_steps"), seeds=seeds, horizon=cfg.get("horizon"), config=data)
 
 
-def find_runs(root: str | pathlib.Path, merge: bool = True) -> list[Run]:
-    """Every run folder at or under `root`, sorted by path; a run's own subfolders (seed_N,
-    checkpoints) are not searched. With `merge`, one-seed results folders of one experiment
-    become one run (`merge_seeds`)."""
+def find_runs(root: str | pathlib.Path) -> list[Run]:
+    """Every run folder at or under `root`, sorted by path; a run's own subfolders (seed_<n>,
+    checkpoints) are not searched."""
     root = pathlib.Path(root)
     found = []
 
@@ -389,37 +342,4 @@ def find_runs(root: str | pathlib.Path, merge: bool = True) -> list[Run]:
 
     if root.is_dir():
         walk(root)
-    return merge_seeds(found) if merge else found
-
-
-def _same_experiment(run: Run) -> tuple:
-    """What makes two seed folders one experiment: everything that shapes training and its
-    evaluations. Not --protocol-episodes: it only sets the final agent's protocol.json, and a
-    folder may record neither it nor protocol.json."""
-    cfg = run.config
-    return (run.task, run.variant, run.sensors, run.train_dr, run.steps, run.horizon,
-            cfg.get("image_size", RESULTS_IMAGE_SIZE), tuple(cfg.get("set") or ()),
-            *(cfg.get(k) for k in ("num_envs", "chunk_steps", "eval_every", "eval_episodes")))
-
-
-def merge_seeds(runs: list[Run]) -> list[Run]:
-    """learning_curve.py runs one seed per folder: folders of one experiment (the same task,
-    variant, sensors, training DR, steps and loop settings) with different seeds become one run
-    of several seeds, placed where its first folder was. A group in which a seed repeats is left
-    as separate runs."""
-    groups: dict[tuple, list[Run]] = {}
-    for run in runs:
-        if run.layout == "results":
-            groups.setdefault(_same_experiment(run), []).append(run)
-    merged, placed = [], set()
-    for run in runs:
-        group = groups.get(_same_experiment(run)) if run.layout == "results" else None
-        seeds = [s for r in group or () for s in r.seeds]
-        if not group or len(group) == 1 or len(set(seeds)) != len(seeds):
-            merged.append(run)
-        elif id(group) not in placed:
-            placed.add(id(group))
-            group = sorted(group, key=lambda r: r.seeds)
-            merged.append(dataclasses.replace(group[0], seeds=tuple(s for r in group for s in r.seeds),
-                                              folders=tuple(r.path for r in group)))
-    return merged
+    return found

@@ -9,9 +9,9 @@ Everything that touches the device runs inside these compiled functions: N vecto
 act and step, the replay (single frames) takes the step, and DrQ-v2 updates run at its
 update-to-data ratio (one update per `update_every_steps` agent steps, summed over the N
 envs). Evaluation is its own compiled, batched function (`trainer.evaluate`), which the host
-loop (experiments/run.py's `train_run`) calls between chunks when an evaluation is due, the same
-function evaluate.py and learning_curve.py call on saved agents; beyond that the host loop only
-logs, shows progress and checkpoints between chunks.
+loop (`vtjax.loop.train_run`) calls between chunks when an evaluation is due, the same function
+evaluate.py calls on saved agents; beyond that the host loop only logs, shows progress and
+checkpoints between chunks.
 One agent step is one 20 Hz control step of one env; `step` counts them over all envs.
 """
 

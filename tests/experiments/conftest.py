@@ -1,8 +1,8 @@
 """Shared fixtures of the experiments tests: one tiny finished run of two seeds, and its
 evaluation under every protocol with one GIF (compilation dominates: built once per session).
 
-TINY (16 px, 10-step episodes, 40 agent steps) is every tiny run's settings (test_run.py's and
-test_learning_curve.py's too), so they share compiled programs. Its replay (40 transitions) is
+TINY (16 px, 10-step episodes, 40 agent steps) is every tiny run's settings (test_run.py's
+too), so they share compiled programs. Its replay (40 transitions) is
 below what 40 or 60 steps write, so a resume with more --steps keeps the replay's size, and
 with it the train program.
 """
@@ -47,7 +47,7 @@ def snapshot(folder: pathlib.Path) -> dict:
 
 def call(main, argv) -> tuple[int, str, str]:
     """(exit status, stdout, stderr) of a script's main(argv); a plain argparse parser's exit
-    (SystemExit, as learning_curve.py's) counts as the status it carries."""
+    (SystemExit) counts as the status it carries."""
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:

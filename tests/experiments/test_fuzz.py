@@ -425,7 +425,7 @@ def corruption(draw, files: list[str], dirs: list[str]):
 
 
 def _apply(folder: pathlib.Path, op, target, arg) -> None:
-    ck = folder / "checkpoints"
+    ck = folder / "seed_0" / "checkpoints"
     if op == "junk_step":
         (ck / target).mkdir(exist_ok=True)
         (ck / target / "_CHECKPOINT_METADATA").write_bytes(arg)
@@ -453,7 +453,7 @@ def _apply(folder: pathlib.Path, op, target, arg) -> None:
 
 
 def _tree(folder: pathlib.Path):
-    ck = folder / "checkpoints"
+    ck = folder / "seed_0" / "checkpoints"
     files = sorted(str(p.relative_to(ck)) for p in ck.rglob("*") if p.is_file())
     dirs = sorted(str(p.relative_to(ck)) for p in ck.rglob("*") if p.is_dir())
     return files, dirs
@@ -505,11 +505,11 @@ def test_fuzzed_checkpoint_corruption_is_refused_or_harmless(fake, fake_runs, re
         r = support.untimed(r)
         return r if r["step"] > 60 else {k: v for k, v in r.items() if not k.startswith("eval_")}
 
-    assert [comparable(r) for r in support.rows(folder)[0]] == [comparable(r) for r in support.rows(ref)[0]], ops
-    assert json.loads((folder / "eval.json").read_text())["per_episode"] == \
-           json.loads((ref / "eval.json").read_text())["per_episode"]
-    with ckpt.Checkpoints(folder / "checkpoints", create=False) as c, \
-            ckpt.Checkpoints(ref / "checkpoints", create=False) as r:
+    assert [comparable(r) for r in support.rows(folder / "seed_0")[0]] == [comparable(r) for r in support.rows(ref / "seed_0")[0]], ops
+    assert json.loads((folder / "seed_0" / "eval.json").read_text())["per_episode"] == \
+           json.loads((ref / "seed_0" / "eval.json").read_text())["per_episode"]
+    with ckpt.Checkpoints(folder / "seed_0" / "checkpoints", create=False) as c, \
+            ckpt.Checkpoints(ref / "seed_0" / "checkpoints", create=False) as r:
         got, want = c.read_arrays(100), r.read_arrays(100)
     assert all(x.tobytes() == y.tobytes() for x, y in zip(jax.tree.leaves(got["state"]) + jax.tree.leaves(got["agent"]),
                                                          jax.tree.leaves(want["state"]) + jax.tree.leaves(want["agent"])))
@@ -608,8 +608,8 @@ def test_resume_of_another_tasks_folder_with_this_task_is_refused(fake, fake_run
 
 def test_checkpoints_of_another_task_under_this_runs_config_are_refused(fake, fake_runs, capsys, tmp_path):
     folder = _copy(fake_runs / "reach", tmp_path)
-    shutil.rmtree(folder / "checkpoints")
-    shutil.copytree(fake_runs / "door" / "checkpoints", folder / "checkpoints")
+    shutil.rmtree(folder / "seed_0" / "checkpoints")
+    shutil.copytree(fake_runs / "door" / "seed_0" / "checkpoints", folder / "seed_0" / "checkpoints")
     line = assert_refused(["--resume", str(folder), "--steps", "100"], capsys, folder, where="other task")
     assert "unreadable (corrupted or does not match this run's state)" in line and "fall back to step 40" in line
 
@@ -629,7 +629,7 @@ def test_config_of_another_run_into_an_existing_folder_is_refused(guarded, fake_
 ])
 def test_resume_of_a_folder_without_a_usable_checkpoint_is_refused(fake, fake_runs, capsys, tmp_path, setup, fragment):
     folder = _copy(fake_runs / "reach", tmp_path)
-    ck = folder / "checkpoints"
+    ck = folder / "seed_0" / "checkpoints"
     if setup == "no_checkpoints":
         shutil.rmtree(ck)
     elif setup == "empty_checkpoints":

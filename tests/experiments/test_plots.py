@@ -1,5 +1,5 @@
 """experiments/plots.py: learning curves, tactile contacts and robustness bars as PNG, from
-run.py folders and from learning_curve.py's results layout; bad input."""
+run.py folders (a tiny run and the committed results); bad input."""
 
 from __future__ import annotations
 
@@ -49,14 +49,13 @@ def test_curves_average_seeds_on_shared_steps(finished_run):
     assert all(c.train_steps and all(v >= 0 for v in c.train_contacts) for c in curves)
 
 
-def test_plots_of_the_results_layout(tmp_path):
+def test_plots_of_the_committed_results(tmp_path):
     results = ROOT / "experiments" / "results" / "tactile_reach"
     before = snapshot(results)
     rc, out, err = call(plots.main, [results, "--out", tmp_path])
     assert rc == 0, err
     names = sorted(p.name for p in tmp_path.iterdir())
-    robust = ["robustness_tactile_reach.png"] if list(results.glob("*/protocol.json")) else []
-    assert names == sorted(["contacts_tactile_reach.png", "learning_curves_tactile_reach.png", *robust])
+    assert names == ["contacts_tactile_reach.png", "learning_curves_tactile_reach.png", "robustness_tactile_reach.png"]
     for p in tmp_path.iterdir():
         _png(p)
     assert snapshot(results) == before
@@ -65,20 +64,6 @@ def test_plots_of_the_results_layout(tmp_path):
     # evaluations per seed: every 10k steps to 100k; the VTP seed-1 runs were cut short at 90k / 98k
     assert {r.column: [len(c.eval_steps) for c in r.curves()] for r in runs} == {
         "tp_mp": [11], "vp_mp": [11], "vtp_mp": [11, 10, 11], "vtp_tac_gate": [11, 10, 11]}
-
-
-def test_robustness_bars_of_a_results_run_with_protocol_json(tmp_path):
-    import json
-    import shutil
-
-    run = tmp_path / "results" / "mp_drqv2"
-    shutil.copytree(ROOT / "experiments/results/tactile_reach/mp_drqv2", run)
-    (run / "protocol.json").write_text(json.dumps({p: {"mean": m, "std": 5.0, "episodes": 2, "return": [m - 5, m + 5]}
-                                                   for p, m in (("same", 120.0), ("dr_dynamics", 90.0),
-                                                                ("dr_visual", 30.0))} | {"step": 100000, "seed": 0}))
-    rc, out, err = call(plots.main, [tmp_path / "results", "--out", tmp_path / "fig"])
-    assert rc == 0, err
-    _png(tmp_path / "fig" / "robustness_tactile_reach.png")
 
 
 def test_bad_input_is_refused_and_writes_nothing(evaluated_run, tmp_path):
@@ -90,25 +75,3 @@ def test_bad_input_is_refused_and_writes_nothing(evaluated_run, tmp_path):
     assert_usage_error(plots.main, [root, "--band", "wide", "--out", out], "plots.py", "'wide'", "minmax, std",
                        folder=root)
     assert not out.exists()
-
-
-def test_results_folders_of_one_experiment_and_two_seeds_plot_as_one_run(tmp_path):
-    import json
-    import shutil
-
-    src = ROOT / "experiments/results/tactile_reach/mp_drqv2"
-    for seed, name in ((0, "mp_drqv2"), (1, "mp_drqv2_seed1")):
-        shutil.copytree(src, tmp_path / name)
-        config = json.loads((tmp_path / name / "config.json").read_text())
-        (tmp_path / name / "config.json").write_text(json.dumps({**config, "seed": seed}))
-    (run,) = plots.find_runs(tmp_path)
-    assert run.seeds == (0, 1) and run.seed_dirs == [tmp_path / "mp_drqv2", tmp_path / "mp_drqv2_seed1"]
-    assert len(run.curves()) == 2
-    # Another experiment (other steps) is not joined to them.
-    shutil.copytree(src, tmp_path / "short")
-    config = json.loads((tmp_path / "short" / "config.json").read_text())
-    (tmp_path / "short" / "config.json").write_text(json.dumps({**config, "seed": 2, "steps": 50000}))
-    assert sorted(r.seeds for r in plots.find_runs(tmp_path)) == [(0, 1), (2,)]
-    rc, out, err = call(plots.main, [tmp_path, "--out", tmp_path / "fig"])
-    assert rc == 0, err
-    _png(tmp_path / "fig" / "learning_curves_tactile_reach.png")

@@ -96,11 +96,11 @@ def test_signal_finishes_the_chunk_saves_and_names_the_resume_command(fake, caps
     assert "Traceback" not in err
     (line,) = [x for x in err.splitlines() if x.startswith("run.py: stopped")]
     name = signal.Signals(signum).name
-    assert f"stopped by {name} at step 60" in line and str(out / "checkpoints" / "60") in line
-    with ckpt.Checkpoints(out / "checkpoints", create=False) as c:
+    assert f"stopped by {name} at step 60" in line and str(out / "seed_0" / "checkpoints" / "60") in line
+    with ckpt.Checkpoints(out / "seed_0" / "checkpoints", create=False) as c:
         assert c.latest_step() == 60
-    assert [r["step"] for r in support.rows(out)[0]] == [20, 40, 60]
-    assert not (out / "eval.json").exists()
+    assert [r["step"] for r in support.rows(out / "seed_0")[0]] == [20, 40, 60]
+    assert not (out / "seed_0" / "eval.json").exists()
     # The printed command resumes the run; the result equals an uninterrupted run.
     command = shlex.split(line.split("resume with: ", 1)[1])
     assert command[:2] == [sys.executable, str(support.SCRIPT)] and command[2:] == ["--resume", str(out.absolute())]
@@ -108,10 +108,10 @@ def test_signal_finishes_the_chunk_saves_and_names_the_resume_command(fake, caps
     rc, err = call(command[2:], capsys)
     assert rc == 0, err
     assert call([*FAST, "--steps", "120", "--out", str(tmp_path / "whole")], capsys)[0] == 0
-    got, want = support.rows(out)[0], support.rows(tmp_path / "whole")[0]
+    got, want = support.rows(out / "seed_0")[0], support.rows(tmp_path / "whole" / "seed_0")[0]
     assert [support.untimed(r) for r in got] == [support.untimed(r) for r in want]
-    assert json.loads((out / "eval.json").read_text())["per_episode"] == \
-        json.loads((tmp_path / "whole" / "eval.json").read_text())["per_episode"]
+    assert json.loads((out / "seed_0" / "eval.json").read_text())["per_episode"] == \
+        json.loads((tmp_path / "whole" / "seed_0" / "eval.json").read_text())["per_episode"]
 
 
 def test_second_signal_stops_at_once_keeping_the_newest_checkpoint(fake, capsys, tmp_path):
@@ -119,11 +119,11 @@ def test_second_signal_stops_at_once_keeping_the_newest_checkpoint(fake, capsys,
     fake[60] = ("signal", (signal.SIGINT, signal.SIGINT))
     rc, err = call([*FAST, "--steps", "120", "--out", str(out)], capsys)
     assert rc == 130 and "interrupted at once" in err and "Traceback" not in err
-    with ckpt.Checkpoints(out / "checkpoints", create=False) as c:
+    with ckpt.Checkpoints(out / "seed_0" / "checkpoints", create=False) as c:
         assert c.latest_step() == 40  # the chunk of step 60 was cut short: neither logged nor saved
     fake.clear()
     assert call(["--resume", str(out)], capsys)[0] == 0
-    assert [r["step"] for r in support.rows(out)[0]] == [20, 40, 60, 80, 100, 120]
+    assert [r["step"] for r in support.rows(out / "seed_0")[0]] == [20, 40, 60, 80, 100, 120]
 
 
 def test_signal_before_training_writes_nothing(monkeypatch, capsys, tmp_path):
@@ -159,10 +159,10 @@ def test_nan_guard_stops_keeps_the_last_good_checkpoint_and_exits_3(fake, capsys
     line = error_lines(err)[0]
     assert line.startswith("run.py: error: training diverged: ") and fragment in line, line
     assert "newest good checkpoint is step 40" in line and "Traceback" not in err
-    with ckpt.Checkpoints(out / "checkpoints", create=False) as c:
+    with ckpt.Checkpoints(out / "seed_0" / "checkpoints", create=False) as c:
         assert c.steps() == [40]  # the bad state (step 60) was not saved
-    assert [r["step"] for r in support.rows(out)[0]] == [20, 40]  # nor logged
-    assert not (out / "eval.json").exists()
+    assert [r["step"] for r in support.rows(out / "seed_0")[0]] == [20, 40]  # nor logged
+    assert not (out / "seed_0" / "eval.json").exists()
 
 
 def test_nan_guard_names_a_non_finite_evaluation(fake, capsys, tmp_path):
@@ -224,21 +224,21 @@ def test_tensorboard_event_files_hold_every_scalar_and_a_resume_purges(fake, cap
     assert call([*FAST, "--steps", "60", "--out", str(out)], capsys)[0] == 0
     record = json.loads((out / "config.json").read_text())
     assert record["tensorboard"].startswith("tb/ via tensorboardX")
-    events = read_events(out / "tb")
+    events = read_events(out / "seed_0" / "tb")
     assert events[0].file_version.startswith("brain.Event")
     tags = scalars(events)
     for tag in ("critic_loss", "actor_loss", "env_steps_per_s", "updates_per_s", "train_episode_return",
                 "eval_return_mean", "eval_success_rate", "wall_s"):
         assert tag in tags, sorted(tags)
     assert [s for s, _ in tags["critic_loss"]] == [20, 40, 60]
-    jsonl = support.rows(out)[0]
+    jsonl = support.rows(out / "seed_0")[0]
     assert [v for _, v in tags["critic_loss"]] == pytest.approx([r["critic_loss"] for r in jsonl])
     assert [s for s, _ in tags["eval_return_mean"]] == [40, 60]
     # A resume from step 40 tells TensorBoard to drop what the first process wrote after it.
-    with ckpt.Checkpoints(out / "checkpoints") as c:
+    with ckpt.Checkpoints(out / "seed_0" / "checkpoints") as c:
         c._manager.delete(60)
     assert call(["--resume", str(out), "--steps", "80"], capsys)[0] == 0
-    events = read_events(out / "tb")
+    events = read_events(out / "seed_0" / "tb")
     starts = [e.step for e in events if e.HasField("session_log") and e.session_log.status == e.session_log.START]
     assert starts == [41]
     assert [s for s, _ in scalars(events)["critic_loss"]] == [20, 40, 60, 60, 80]  # TensorBoard keeps the last 60
@@ -326,7 +326,7 @@ def reference(real_trainer, tmp_path_factory):
         t0 = time.perf_counter()
         rc, err = call([*REAL, "--out", str(folder)])
     assert rc == 0, err
-    with ckpt.Checkpoints(folder / "checkpoints", create=False) as c:
+    with ckpt.Checkpoints(folder / "seed_0" / "checkpoints", create=False) as c:
         arrays = c.read_arrays(160)
     return folder, arrays, time.perf_counter() - t0
 
@@ -346,23 +346,23 @@ def assert_same_arrays(a: dict, b: dict) -> int:
 
 def assert_same_run(folder: pathlib.Path, reference_folder: pathlib.Path) -> None:
     """Every metrics row once, in both files, equal to the reference's but for timings; eval.json equal."""
-    got, got_csv = support.rows(folder)
-    want, _ = support.rows(reference_folder)
+    got, got_csv = support.rows(folder / "seed_0")
+    want, _ = support.rows(reference_folder / "seed_0")
     assert [r["step"] for r in got] == REAL_STEPS and [int(r["step"]) for r in got_csv] == REAL_STEPS
     assert [support.untimed(r) for r in got] == [support.untimed(r) for r in want]
-    e_got, e_want = (json.loads((f / "eval.json").read_text()) for f in (folder, reference_folder))
+    e_got, e_want = (json.loads((f / "seed_0" / "eval.json").read_text()) for f in (folder, reference_folder))
     assert e_got["per_episode"] == e_want["per_episode"] and e_got["step"] == 160
 
 
 @pytest.mark.slow
 def test_reference_run_is_complete_and_finite(reference):
     folder, arrays, _ = reference
-    jsonl, _ = support.rows(folder)
+    jsonl, _ = support.rows(folder / "seed_0")
     assert [r["step"] for r in jsonl] == REAL_STEPS
     assert all(r["updates"] > 0 and np.isfinite(r["critic_loss"]) for r in jsonl[1:])
     assert [r["step"] for r in jsonl if r["eval_return_mean"] is not None] == [80, 160]
     assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(arrays["agent"]) if x.dtype.kind == "f")
-    tags = scalars(read_events(folder / "tb"))
+    tags = scalars(read_events(folder / "seed_0" / "tb"))
     assert [s for s, _ in tags["critic_loss"]] == REAL_STEPS and "eval_return_mean" in tags
 
 
@@ -372,10 +372,10 @@ def test_same_seed_gives_bit_identical_metrics_and_parameters(reference, shared_
     rc, err = call([*REAL, "--out", str(tmp_path / "twin")])
     assert rc == 0, err
     assert_same_run(tmp_path / "twin", folder)
-    with ckpt.Checkpoints(tmp_path / "twin" / "checkpoints", create=False) as c:
+    with ckpt.Checkpoints(tmp_path / "twin" / "seed_0" / "checkpoints", create=False) as c:
         assert c.steps() == [140, 160]
         assert assert_same_arrays(c.read_arrays(160), arrays) > 50  # params, Adam, replay, env states, keys
-        with ckpt.Checkpoints(folder / "checkpoints", create=False) as r:
+        with ckpt.Checkpoints(folder / "seed_0" / "checkpoints", create=False) as r:
             assert_same_arrays(c.read_arrays(140), r.read_arrays(140))
 
 
@@ -399,10 +399,10 @@ def test_nan_in_real_parameters_stops_the_run(reference, shared_trainer, monkeyp
     (line,) = error_lines(err)
     assert "non-finite parameters: agent.params['critic']" in line and "at step 60" in line, line
     assert "the newest good checkpoint is step 40" in line and "Traceback" not in err
-    with ckpt.Checkpoints(out / "checkpoints", create=False) as c:
+    with ckpt.Checkpoints(out / "seed_0" / "checkpoints", create=False) as c:
         assert c.steps() == [20, 40]
-    assert [support.untimed(r) for r in support.rows(out)[0]] == \
-           [support.untimed(r) for r in support.rows(reference[0])[0][:2]]
+    assert [support.untimed(r) for r in support.rows(out / "seed_0")[0]] == \
+           [support.untimed(r) for r in support.rows(reference[0] / "seed_0")[0][:2]]
 
 
 def test_a_replay_that_does_not_fit_is_refused_before_anything_is_built(capsys, tmp_path):
@@ -458,14 +458,14 @@ class Launch:
 
 
 def _committed(folder: pathlib.Path) -> list[int]:
-    d = folder / "checkpoints"
+    d = folder / "seed_0" / "checkpoints"
     if not d.is_dir():
         return []
     return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit() and (p / "_CHECKPOINT_METADATA").is_file())
 
 
 def _tmp_dirs(folder: pathlib.Path) -> list[str]:
-    d = folder / "checkpoints"
+    d = folder / "seed_0" / "checkpoints"
     try:
         return [n for n in os.listdir(d) if "orbax-checkpoint-tmp" in n]
     except FileNotFoundError:
@@ -474,7 +474,7 @@ def _tmp_dirs(folder: pathlib.Path) -> list[str]:
 
 def _last_step(folder: pathlib.Path) -> int:
     try:
-        lines = (folder / "metrics.jsonl").read_text().splitlines()
+        lines = (folder / "seed_0" / "metrics.jsonl").read_text().splitlines()
     except FileNotFoundError:
         return 0
     for line in reversed(lines):
@@ -557,7 +557,7 @@ def test_sigkill_at_random_moments_then_resume_loses_and_duplicates_nothing(refe
     assert len(kills) >= 4
 
     assert_same_run(folder, ref_folder)
-    with ckpt.Checkpoints(folder / "checkpoints", create=False) as c:
+    with ckpt.Checkpoints(folder / "seed_0" / "checkpoints", create=False) as c:
         assert c.steps() == [140, 160]
         assert_same_arrays(c.read_arrays(160), ref_arrays)
     assert not _tmp_dirs(folder) and not list(folder.rglob("*.tmp"))
@@ -573,7 +573,7 @@ def test_videos_that_fail_cost_only_the_videos(fake, capsys, tmp_path, monkeypat
     out = tmp_path / "r"
     rc, err = call([*FAST, "--steps", "40", "--videos", "1", "--out", str(out)], capsys)
     assert rc == 0, err
-    final = json.loads((out / "eval.json").read_text())
+    final = json.loads((out / "seed_0" / "eval.json").read_text())
     assert final["step"] == 40 and len(final["per_episode"]["return"]) == 3
     assert final["videos_error"] == "OSError: No space left on device" and "videos" not in final
     assert "warning: no videos of the final evaluation (OSError: No space left on device)" in err

@@ -125,12 +125,6 @@ def test_seeds_are_a_count_or_a_list(text, seeds):
     assert run.build_parser().parse_args(["--seeds", text]).seeds == seeds
 
 
-def test_several_seeds_get_one_folder_each():
-    out = pathlib.Path("r")
-    assert run._seed_dirs(out, (3,)) == [out]
-    assert run._seed_dirs(out, (0, 1)) == [out / "seed_0", out / "seed_1"]
-
-
 # ---------------------------------------------------------------------- bad input
 
 @pytest.mark.parametrize("argv, fragments", [
@@ -214,17 +208,18 @@ def test_resume_without_checkpoint_is_refused_untouched(capsys, tmp_path):
     folder = tmp_path / "run"
     _fake_run_folder(folder, steps=100)
     assert_usage_error(["--resume", str(folder)], capsys, "no checkpoint", folder=folder)
-    (folder / "checkpoints").mkdir()
+    (folder / "seed_0" / "checkpoints").mkdir(parents=True)
     assert_usage_error(["--out", str(folder), "--resume"], capsys, "no complete checkpoint", folder=folder)
 
 
 def test_resume_of_a_corrupted_checkpoint_is_refused_untouched(capsys, tmp_path):
     folder = tmp_path / "run"
     _fake_run_folder(folder, steps=100)
-    with ckpt.Checkpoints(folder / "checkpoints") as c:
+    with ckpt.Checkpoints(folder / "seed_0" / "checkpoints") as c:
         c.save(20, {"x": np.zeros(3)})
-    (folder / "checkpoints" / "20" / "meta" / "metadata").write_text("{garbage")
-    assert_usage_error(["--resume", str(folder)], capsys, "unreadable", str(folder / "checkpoints"), folder=folder)
+    (folder / "seed_0" / "checkpoints" / "20" / "meta" / "metadata").write_text("{garbage")
+    assert_usage_error(["--resume", str(folder)], capsys, "unreadable", str(folder / "seed_0" / "checkpoints"),
+                       folder=folder)
 
 
 def test_resume_of_a_corrupted_config_is_refused_untouched(capsys, tmp_path):
@@ -239,7 +234,7 @@ def test_help_explains_every_flag_with_its_default(capsys):
                  "--eval-episodes", "--image-size", "--horizon", "--out", "--resume", "--config", "--set", "--preset"):
         assert flag in text
     assert text.count("(default:") >= 16
-    assert "seed_N" in text and "500000" in text
+    assert "seed_<n>" in text and "500000" in text
 
 
 def test_script_exits_2_with_one_line_and_no_traceback(tmp_path):
@@ -266,6 +261,7 @@ def tiny_run(tmp_path_factory):
 
 
 def _rows(folder):
+    """(metrics.jsonl rows, metrics.csv rows) of a seed folder."""
     jsonl = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
     with (folder / "metrics.csv").open(newline="") as f:
         csv_rows = list(csv.DictReader(f))
@@ -285,7 +281,7 @@ def test_run_writes_config_with_versions_and_command(tiny_run):
 
 def test_run_writes_one_metrics_row_per_chunk(tiny_run):
     folder, _ = tiny_run
-    jsonl, csv_rows = _rows(folder)
+    jsonl, csv_rows = _rows(folder / "seed_0")
     assert [r["step"] for r in jsonl] == [20, 40] and [int(r["step"]) for r in csv_rows] == [20, 40]
     for r in jsonl:
         for key in ("wall_s", "chunk_s", "env_steps_per_s", "updates_per_s", "critic_loss", "actor_loss",
@@ -300,7 +296,7 @@ def test_run_writes_one_metrics_row_per_chunk(tiny_run):
 
 def test_run_writes_final_eval_per_episode(tiny_run):
     folder, _ = tiny_run
-    final = json.loads((folder / "eval.json").read_text())
+    final = json.loads((folder / "seed_0" / "eval.json").read_text())
     assert final["step"] == 40 and final["episodes"] == 2
     assert set(final["per_episode"]) == {"return", "success", "contacts"}
     assert all(len(v) == 2 for v in final["per_episode"].values())
@@ -309,10 +305,10 @@ def test_run_writes_final_eval_per_episode(tiny_run):
 
 def test_run_writes_the_policy_of_its_last_evaluation(tiny_run):
     folder, _ = tiny_run
-    final = json.loads((folder / "eval.json").read_text())
+    final = json.loads((folder / "seed_0" / "eval.json").read_text())
     loaded = ckpt.load_agent(folder)
     template = jax.eval_shape(loaded.trainer.init, jax.random.key(0)).agent
-    policy, step = ckpt.load_policy(folder / ckpt.POLICY_FILE, template)
+    policy, step = ckpt.load_policy(folder / "seed_0" / ckpt.POLICY_FILE, template)
     assert step == final["step"] == 40
     # The policy alone evaluates as the checkpointed agent does: the same episodes.
     result = loaded.trainer.evaluate(policy, jax.random.fold_in(jax.random.split(jax.random.key(0))[1], step))
@@ -321,13 +317,13 @@ def test_run_writes_the_policy_of_its_last_evaluation(tiny_run):
 
 def test_run_writes_gifs_of_the_final_evaluation(tiny_run):
     folder, err = tiny_run
-    final = json.loads((folder / "eval.json").read_text())
+    final = json.loads((folder / "seed_0" / "eval.json").read_text())
     assert [v["path"] for v in final["videos"]] == ["videos/final_step40_ep0.gif"]
     mp4 = ["final_step40_ep0.mp4"] if videos.has_mp4() else []
     assert [v.get("mp4") for v in final["videos"]] == ([f"videos/{m}" for m in mp4] or [None])
-    assert sorted(p.name for p in (folder / "videos").iterdir()) == ["final_step40_ep0.gif", *mp4]
+    assert sorted(p.name for p in (folder / "seed_0" / "videos").iterdir()) == ["final_step40_ep0.gif", *mp4]
     for v in final["videos"]:
-        with Image.open(folder / v["path"]) as gif:
+        with Image.open(folder / "seed_0" / v["path"]) as gif:
             assert gif.n_frames == 11  # the reset frame and the 10 control steps
         # The GIF replays the evaluation's own episode: same reset key, same mean actions.
         assert v["return"] == pytest.approx(final["per_episode"]["return"][v["episode"]], rel=1e-3, abs=1e-3)
@@ -345,7 +341,7 @@ def test_bad_videos_count_is_refused(argv, fragments, capsys, tmp_path):
 
 def test_run_keeps_the_newest_checkpoints_and_reports_compile(tiny_run):
     folder, err = tiny_run
-    with ckpt.Checkpoints(folder / "checkpoints", create=False) as c:
+    with ckpt.Checkpoints(folder / "seed_0" / "checkpoints", create=False) as c:
         assert c.steps() == [20, 40]
     assert "compiled in" in err and "eval return" in err and "Traceback" not in err
     # Each evaluation line carries the progress: step of total, training rate and time left.
@@ -382,7 +378,7 @@ def test_resume_with_another_config_is_refused_untouched(tiny_run, capsys):
 def test_resume_of_an_unreadable_state_is_refused_untouched(tiny_run, capsys, tmp_path):
     folder = tmp_path / "run"
     shutil.copytree(tiny_run[0], folder)
-    for f in (folder / "checkpoints" / "40" / "state").rglob("manifest.ocdbt"):
+    for f in (folder / "seed_0" / "checkpoints" / "40" / "state").rglob("manifest.ocdbt"):
         f.write_bytes(b"broken")
     assert_usage_error(["--resume", str(folder), "--steps", "60"], capsys, "step 40", "unreadable",
                        "fall back to step 20", folder=folder)
@@ -393,17 +389,17 @@ def test_resume_continues_from_the_checkpoint_without_duplicate_rows(tiny_run, c
     # Same config, so the resume reuses the fixture's compiled programs (make_train's memo).
     folder = tmp_path / "run"
     shutil.copytree(tiny_run[0], folder)
-    before, _ = _rows(folder)
-    shutil.rmtree(folder / "checkpoints" / "40")
+    before, _ = _rows(folder / "seed_0")
+    shutil.rmtree(folder / "seed_0" / "checkpoints" / "40")
     rc, err = call(["--resume", str(folder), "--videos", "0"], capsys)
     assert rc == 0, err
     assert "resumed" in err and "at step 20" in err
-    jsonl, csv_rows = _rows(folder)
+    jsonl, csv_rows = _rows(folder / "seed_0")
     assert [r["step"] for r in jsonl] == [20, 40] and [int(r["step"]) for r in csv_rows] == [20, 40]
     assert jsonl[0] == before[0] and jsonl[1]["wall_s"] > jsonl[0]["wall_s"] and jsonl[1]["updates"] > 0
     assert json.loads((folder / "config.json").read_text())["resumed"][-1]
-    assert json.loads((folder / "eval.json").read_text())["step"] == 40
-    with ckpt.Checkpoints(folder / "checkpoints", create=False) as c:
+    assert json.loads((folder / "seed_0" / "eval.json").read_text())["step"] == 40
+    with ckpt.Checkpoints(folder / "seed_0" / "checkpoints", create=False) as c:
         assert c.steps() == [20, 40]
 
 
@@ -411,22 +407,22 @@ def test_resume_continues_from_the_checkpoint_without_duplicate_rows(tiny_run, c
 def test_resume_with_more_steps_continues_without_duplicate_rows(tiny_run, capsys, tmp_path):
     folder = tmp_path / "run"
     shutil.copytree(tiny_run[0], folder)
-    before, _ = _rows(folder)
+    before, _ = _rows(folder / "seed_0")
     # A row written after the newest checkpoint (a crash before it was saved) is dropped.
-    with (folder / "metrics.jsonl").open("a") as f:
+    with (folder / "seed_0" / "metrics.jsonl").open("a") as f:
         f.write(json.dumps({**before[-1], "step": 60}) + "\n")
     # No video: a restored agent's rollout is a program of its own (~75 s to compile here).
     rc, err = call(["--resume", str(folder), "--steps", "60", "--videos", "0"], capsys)
     assert rc == 0, err
     assert "resumed" in err and "at step 40" in err
-    jsonl, csv_rows = _rows(folder)
+    jsonl, csv_rows = _rows(folder / "seed_0")
     assert [r["step"] for r in jsonl] == [20, 40, 60] and [int(r["step"]) for r in csv_rows] == [20, 40, 60]
     assert jsonl[:2] == before
     assert jsonl[2]["compile_s"] > 0 and jsonl[2]["wall_s"] > jsonl[1]["wall_s"] and jsonl[2]["updates"] > 0
     record = json.loads((folder / "config.json").read_text())
     assert record["config"]["agent"]["num_train_steps"] == 60 and len(record["resumed"]) == 1
-    assert json.loads((folder / "eval.json").read_text())["step"] == 60
-    with ckpt.Checkpoints(folder / "checkpoints", create=False) as c:
+    assert json.loads((folder / "seed_0" / "eval.json").read_text())["step"] == 60
+    with ckpt.Checkpoints(folder / "seed_0" / "checkpoints", create=False) as c:
         assert c.steps() == [40, 60]
 
 
@@ -482,10 +478,10 @@ def test_evaluates_and_checkpoints_on_crossing_their_period_and_at_the_end(fake,
     rc, err = call([*FAST, "--steps", "100", "--checkpoint-every", "60", "--keep-checkpoints", "5",
                     "--out", str(tmp_path / "r")], capsys)
     assert rc == 0, err
-    jsonl, _ = _rows(tmp_path / "r")
+    jsonl, _ = _rows(tmp_path / "r" / "seed_0")
     assert [r["step"] for r in jsonl] == [20, 40, 60, 80, 100]
     assert [r["step"] for r in jsonl if r["eval_return_mean"] is not None] == [40, 80, 100]
-    with ckpt.Checkpoints(tmp_path / "r" / "checkpoints", create=False) as c:
+    with ckpt.Checkpoints(tmp_path / "r" / "seed_0" / "checkpoints", create=False) as c:
         assert c.steps() == [60, 100]
 
 
@@ -498,22 +494,22 @@ def test_several_seeds_train_in_one_program_in_seed_folders(fake, capsys, tmp_pa
     finals = {}
     for seed in (0, 3):
         d = out / f"seed_{seed}"
-        record = json.loads((d / "config.json").read_text())
-        assert record["config"]["seed"] == seed and record["seeds"] == [seed]
         finals[seed] = json.loads((d / "eval.json").read_text())
         assert finals[seed]["seed"] == seed and (d / "metrics.csv").exists()
     assert finals[0]["per_episode"]["return"] != finals[3]["per_episode"]["return"]  # seeds differ
     summary = json.loads((out / "eval.json").read_text())
     assert summary["seeds"] == [0, 3] and set(summary["per_seed"]) == {"0", "3"}
     assert summary["return_mean"] == pytest.approx(np.mean([f["return_mean"] for f in finals.values()]))
-    with pytest.raises(ckpt.CheckpointError, match="seed_0"):
+    with pytest.raises(ckpt.CheckpointError, match=r"holds seeds \[0, 3\]; pass seed="):
         ckpt.load_agent(out)
+    with pytest.raises(ckpt.CheckpointError, match=r"no seed 1; its seeds: \[0, 3\]"):
+        ckpt.load_agent(out, seed=1)
     # Each seed computes what it computes alone (the "chunks" layout).
     alone = tmp_path / "alone"
     assert call([*FAST, "--steps", "40", "--seeds", "3,", "--out", str(alone)], capsys)[0] == 0
-    one = json.loads((alone / "eval.json").read_text())
+    one = json.loads((alone / "seed_3" / "eval.json").read_text())
     assert one["per_episode"] == finals[3]["per_episode"]
-    assert [r["critic_loss"] for r in _rows(alone)[0]] == [r["critic_loss"] for r in _rows(out / "seed_3")[0]]
+    assert [r["critic_loss"] for r in _rows(alone / "seed_3")[0]] == [r["critic_loss"] for r in _rows(out / "seed_3")[0]]
 
 
 def test_no_checkpoints_and_the_final_agents_protocols(fake, capsys, tmp_path, monkeypatch):
@@ -584,8 +580,8 @@ def test_resumed_run_continues_the_same_trajectory(fake, capsys, tmp_path):
     assert call([*FAST, "--steps", "80", "--out", str(tmp_path / "a")], capsys)[0] == 0
     assert call([*FAST, "--steps", "40", "--out", str(tmp_path / "b")], capsys)[0] == 0
     assert call(["--resume", str(tmp_path / "b"), "--steps", "80"], capsys)[0] == 0
-    a, b = (json.loads((tmp_path / x / "eval.json").read_text()) for x in ("a", "b"))
+    a, b = (json.loads((tmp_path / x / "seed_0" / "eval.json").read_text()) for x in ("a", "b"))
     assert a["per_episode"] == b["per_episode"]
     keep = ("step", "critic_loss", "train_episode_return", "eval_return_mean")
-    assert [{k: r[k] for k in keep} for r in _rows(tmp_path / "a")[0]] == \
-           [{k: r[k] for k in keep} for r in _rows(tmp_path / "b")[0]]
+    assert [{k: r[k] for k in keep} for r in _rows(tmp_path / "a" / "seed_0")[0]] == \
+           [{k: r[k] for k in keep} for r in _rows(tmp_path / "b" / "seed_0")[0]]

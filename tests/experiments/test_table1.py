@@ -9,7 +9,7 @@ import shutil
 import numpy as np
 import pytest
 
-from .conftest import EVAL_TINY, assert_usage_error, call, load_script, snapshot, ROOT
+from .conftest import assert_usage_error, call, load_script, snapshot, ROOT
 
 table1 = load_script("table1")
 
@@ -79,107 +79,83 @@ def test_table_from_an_evaluated_run(evaluated_run, tmp_path):
     assert long["door", "training", "vtp_tac_gate"]["mean"] == "" and long["door", "training", "vtp_tac_gate"]["paper_mean"] == "277.0"
 
 
-def test_results_layout_fills_the_training_row(tmp_path):
-    rc, out, err = call(table1.main, [ROOT / "experiments" / "results", "--tasks", "tactile_reach",
-                                      "--out", tmp_path / "t"])
+def test_the_committed_results_give_the_committed_table(tmp_path, monkeypatch):
+    """experiments/results/ (run folders) reproduce table1.md / .csv / _long.csv byte for byte
+    with the README's command, and the VTP MP Training cell is every seed's final episodes pooled."""
+    monkeypatch.chdir(ROOT)
+    rc, out, err = call(table1.main, ["experiments/results", "--tasks", "tactile_reach", "--columns",
+                                      "vp_mp,vtp_mp,vtp_tac_gate,tp_mp", "--out", tmp_path / "table1"])
     assert rc == 0, err
-    row = next(line for line in out.splitlines() if line.startswith("| TactileReach"))
-    cells = [c.strip() for c in row.strip("|").split("|")]
-    # VTP MP: every seed folder's last evaluation, pooled (seeds 0 and 2 at 100k, seed 1 cut short at 90k)
-    last = [x for folder in sorted((ROOT / "experiments/results/tactile_reach").glob("mp_drqv2_seed*")) +
-            [ROOT / "experiments/results/tactile_reach/mp_drqv2"]
-            for x in json.loads((folder / "eval.json").read_text())[-1]["return"]]
+    for name in ("table1.md", "table1.csv", "table1_long.csv"):
+        assert (tmp_path / name).read_text() == (ROOT / "experiments/results" / name).read_text(), name
+    run = ROOT / "experiments/results/tactile_reach/vtp_mp"
+    last = [x for seed in (0, 1, 2)
+            for x in json.loads((run / f"seed_{seed}" / "eval.json").read_text())["per_episode"]["return"]]
     assert len(last) == 15
-    assert _fmt(float(np.mean(last)), float(np.std(last))) in cells
-    assert "Training row from" in out
+    assert _fmt(float(np.mean(last)), float(np.std(last))) in _vtjax_row(_rows(out), "Training")
 
 
-def test_results_layout_with_protocol_json_fills_the_protocol_rows(tmp_path):
-    run = tmp_path / "results" / "mp_drqv2"
-    shutil.copytree(ROOT / "experiments/results/tactile_reach/mp_drqv2", run)
-    per = {"return": [100.0, 120.0], "success": [0.0, 1.0], "contacts": [3.0, 5.0]}
-    (run / "protocol.json").write_text(json.dumps({
-        "same": {"mean": 110.0, "std": 10.0, "success_rate": 0.5, "contacts_mean": 4.0, "episodes": 2, **per},
-        "dr_visual": {"mean": 40.0, "std": 2.0, "success_rate": 0.0, "contacts_mean": 1.0, "episodes": 2, **per},
-        "step": 100000, "seed": 0, "wall_s": 1.0}))
-    rc, out, err = call(table1.main, [tmp_path / "results", "--tasks", "tactile_reach", "--out", tmp_path / "t"])
-    assert rc == 0, err
-    rows = _rows(out)
-    vtp = rows[0].index("VTP MP")
-    same = _vtjax_row(rows, "Same")
-    vis = _vtjax_row(rows, "DR Visual")
-    assert same[vtp] == "110 ± 10" and vis[vtp] == "40 ± 2"
-    assert "Same/DR rows from protocol.json" in out
-    assert not any(r[1] == "DR Dynamics" for r in rows)  # neither we nor the paper have it for TactileReach
+def _run_folder(dst, seeds: dict):
+    """A copy of the committed VTP MP run's config with `seeds` {seed: (last returns, Same mean
+    or None for no protocol.json)}: each seed's eval.json, and its protocol.json if any."""
+    dst.mkdir(parents=True)
+    config = json.loads((ROOT / "experiments/results/tactile_reach/vtp_mp/config.json").read_text())
+    (dst / "config.json").write_text(json.dumps({**config, "seeds": sorted(seeds)}))
+    for seed, (returns, same_mean) in seeds.items():
+        d = dst / f"seed_{seed}"
+        d.mkdir()
+        zeros = [0.0] * len(returns)
+        (d / "eval.json").write_text(json.dumps({"step": 100000, "seed": seed, "per_episode": {
+            "return": returns, "success": zeros, "contacts": zeros}}))
+        if same_mean is not None:
+            per = {"return": [same_mean] * 2, "success": [0.0, 1.0], "contacts": [3.0, 5.0]}
+            (d / "protocol.json").write_text(json.dumps({
+                "same": {"mean": same_mean, "std": 0.0, "success_rate": 0.5, "contacts_mean": 4.0, "episodes": 2,
+                         **per},
+                "dr_visual": {"mean": 40.0, "std": 2.0, "success_rate": 0.0, "contacts_mean": 1.0, "episodes": 2,
+                              **per},
+                "step": 100000, "seed": seed, "wall_s": 1.0}))
 
 
-def _seed_folder(src, dst, seed, last_return, same_mean):
-    """A copy of a learning_curve.py folder as seed `seed`, with its last evaluation's returns
-    and a protocol.json whose Same mean is `same_mean`."""
-    shutil.copytree(src, dst)
-    config = json.loads((dst / "config.json").read_text())
-    (dst / "config.json").write_text(json.dumps({**config, "seed": seed}))
-    evals = json.loads((dst / "eval.json").read_text())
-    evals[-1]["return"] = last_return
-    (dst / "eval.json").write_text(json.dumps(evals))
-    per = {"return": [same_mean] * 2, "success": [0.0, 0.0], "contacts": [0.0, 0.0]}
-    (dst / "protocol.json").write_text(json.dumps({
-        "same": {"mean": same_mean, "std": 0.0, "success_rate": 0.0, "contacts_mean": 0.0, "episodes": 2, **per},
-        "step": 100000, "seed": seed, "wall_s": 1.0}))
-
-
-def test_results_folders_of_several_seeds_form_one_run(tmp_path):
-    src = ROOT / "experiments/results/tactile_reach/mp_drqv2"
-    root = tmp_path / "results"
-    _seed_folder(src, root / "mp_drqv2", 0, [10.0, 30.0], 111.0)
-    _seed_folder(src, root / "mp_drqv2_seed1", 1, [50.0, 70.0], 222.0)  # the better seed
+def test_protocol_rows_come_from_the_best_seed_with_a_protocol(tmp_path):
+    root = tmp_path / "runs"
+    _run_folder(root / "vtp_mp", {0: ([10.0, 30.0], 111.0), 1: ([50.0, 70.0], 222.0)})  # seed 1 is better
     rc, out, err = call(table1.main, [root, "--tasks", "tactile_reach", "--columns", "vtp_mp", "--out", tmp_path / "t"])
     assert rc == 0, err
     rows = _rows(out)
     col = rows[0].index("VTP MP")
-    training = _vtjax_row(rows, "Training")
-    same = _vtjax_row(rows, "Same")
-    assert training[col] == _fmt(40.0, 22.360679774997898)  # all 4 episodes of both seeds
-    assert same[col] == "222 ± 0"  # the best seed's protocol
-    assert "2 seeds" in out and "best seed (1" in out
+    assert _vtjax_row(rows, "Training")[col] == _fmt(40.0, 22.360679774997898)  # all 4 episodes of both seeds
+    assert _vtjax_row(rows, "Same")[col] == "222 ± 0" and _vtjax_row(rows, "DR Visual")[col] == "40 ± 2"
+    assert "2 seeds" in out and "best seed (1, highest last evaluation)" in out
+    assert not any(r[1] == "DR Dynamics" for r in rows)  # neither we nor the paper have it for TactileReach
     long = list(csv.DictReader((tmp_path / "t_long.csv").open()))
     assert {r["seeds"] for r in long if r["evaluation"] == "training" and r["column"] == "vtp_mp"} == {"2"}
 
-    # A folder without --protocol-episodes (no such key, no protocol.json) is the same
-    # experiment: it joins the Training row, and the Same row comes from the best seed that has
-    # a protocol.json, which the note says.
-    old = root / "mp_drqv2_seed2"
-    _seed_folder(src, old, 2, [90.0, 90.0], 0.0)
-    (old / "protocol.json").unlink()
-    config = json.loads((old / "config.json").read_text())
-    config.pop("protocol_episodes", None)
-    (old / "config.json").write_text(json.dumps(config))
-    (root / "mp_drqv2" / "config.json").write_text(json.dumps(
-        {**json.loads((root / "mp_drqv2" / "config.json").read_text()), "protocol_episodes": 10}))
+    # A seed without protocol.json joins the Training row; the Same row comes from the best seed
+    # that has one, and the note says so.
+    shutil.rmtree(root / "vtp_mp")
+    _run_folder(root / "vtp_mp", {0: ([10.0, 30.0], 111.0), 1: ([50.0, 70.0], 222.0), 2: ([90.0, 90.0], None)})
     rc, out, err = call(table1.main, [root, "--tasks", "tactile_reach", "--columns", "vtp_mp", "--out", tmp_path / "v"])
     assert rc == 0, err
     rows = _rows(out)
-    training = _vtjax_row(rows, "Training")
-    same = _vtjax_row(rows, "Same")
     every = [10.0, 30.0, 50.0, 70.0, 90.0, 90.0]
-    assert training[col] == _fmt(float(np.mean(every)), float(np.std(every)))
-    assert same[col] == "222 ± 0"
+    assert _vtjax_row(rows, "Training")[col] == _fmt(float(np.mean(every)), float(np.std(every)))
+    assert _vtjax_row(rows, "Same")[col] == "222 ± 0"
     assert "3 seeds" in out and "among the seeds with a protocol.json: 0, 1; 2 without one" in out
     assert "last evaluations at steps 100000 (seed 0), 100000 (seed 1), 100000 (seed 2)" in out
     # one seed with a protocol.json among several: its rows, and the note says no choice was made
-    (root / "mp_drqv2" / "protocol.json").unlink()
+    (root / "vtp_mp" / "seed_0" / "protocol.json").unlink()
     rc, out, err = call(table1.main, [root, "--tasks", "tactile_reach", "--columns", "vtp_mp", "--out", tmp_path / "w"])
     assert rc == 0, err
-    same = _vtjax_row(_rows(out), "Same")
-    assert same[col] == "222 ± 0"
+    assert _vtjax_row(_rows(out), "Same")[col] == "222 ± 0"
     assert "protocol.json of seed 1, the only seed with one (0, 2 without one, so no best-seed choice)" in out
-    shutil.rmtree(old)
 
-    # A repeated seed is not merged: the two folders stay separate runs and one is chosen.
-    _seed_folder(src, root / "mp_drqv2_again", 1, [0.0, 0.0], 5.0)
+    # Two runs for one cell: the one with more seeds is used, and the note names the other.
+    _run_folder(root / "vtp_mp_again", {1: ([0.0, 0.0], 5.0)})
     rc, out, err = call(table1.main, [root, "--tasks", "tactile_reach", "--columns", "vtp_mp", "--out", tmp_path / "u"])
     assert rc == 0, err
-    assert "2 seeds" not in out
+    assert _vtjax_row(_rows(out), "Same")[col] == "222 ± 0"
+    assert f"also found {root / 'vtp_mp_again'}" in out
 
 
 def test_dry_run_prints_the_commands_and_runs_nothing(evaluated_run, tmp_path):
