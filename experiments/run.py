@@ -111,6 +111,10 @@ def _seeds(text: str) -> tuple[int, ...]:
     return seeds
 
 
+# TrainConfig fields with a flag of their own (--num-envs, ...): their help is the field's.
+FLAG_FIELDS = tuple(f for f in dataclasses.fields(TrainConfig) if "flag" in f.metadata)
+
+
 def build_parser() -> argparse.ArgumentParser:
     d, a = _DEFAULT, _DEFAULT.agent
     p = Parser(
@@ -119,9 +123,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "Settings apply in this order, later ones winning: the preset, --config, the flags\n"
                     "below, --set. The paper's 600,000-frame replay at 84 px takes about 17 GB of memory.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="Run folder: config.json, metrics.csv, metrics.jsonl (one row per chunk of\n"
-               "chunk_steps x num_envs agent steps), eval.json (final evaluation per episode),\n"
-               "tb/ (TensorBoard event files, one scalar per metrics column), checkpoints/.\n"
+        epilog="Run folder: config.json, eval.json (the seeds' final returns) and seed_<n>/ per seed:\n"
+               "metrics.csv, metrics.jsonl (one row per chunk of chunk_steps x num_envs agent steps),\n"
+               "eval.json (final evaluation per episode), policy.npz, tb/ (TensorBoard event files,\n"
+               "one scalar per metrics column), checkpoints/.\n"
                "Exit status: 0 done; 2 bad input (nothing written or changed); 3 non-finite loss,\n"
                "parameter or observation (training stopped, that chunk not saved, the last good\n"
                "checkpoint kept); 130 after SIGINT, 143 after SIGTERM (the current chunk finished\n"
@@ -148,29 +153,24 @@ def build_parser() -> argparse.ArgumentParser:
                         "computes what it would alone), interleaved (all seeds' envs stepped as one batch, then "
                         "each seed's updates), vmap (the same with the updates batched) (default: chunks, or the "
                         "run's with --resume)")
-    p.add_argument("--num-envs", type=_positive_int, help=f"parallel training envs (default: {d.num_envs})")
-    p.add_argument("--eval-every", type=_positive_int,
-                   help=f"agent steps between evaluations, checked at chunk ends (default: {d.eval_every})")
-    p.add_argument("--eval-episodes", type=_positive_int, help=f"episodes per evaluation (default: {d.eval_episodes})")
-    p.add_argument("--image-size", type=_positive_int,
-                   help=f"camera and tactile image side in pixels, at least 16 (default: {d.image_size})")
-    p.add_argument("--horizon", type=_positive_int, help=f"control steps per episode (default: {d.horizon})")
-    p.add_argument("--chunk-steps", type=_positive_int,
-                   help="iterations per compiled chunk: one metrics row, and the granularity of evaluation "
-                        f"and checkpoints (default: {d.chunk_steps})")
+    for f in FLAG_FIELDS:
+        p.add_argument("--" + f.name.replace("_", "-"), type=_positive_int,
+                       help=f"{f.metadata['flag']} (default: {getattr(d, f.name)})")
     p.add_argument("--checkpoint-every", type=_non_negative_int,
                    help="agent steps between checkpoints, checked at chunk ends; the last step is always "
                         "saved; 0: none, except the one a signal asks for (each evaluation still writes the "
                         "policy, <out>/seed_<n>/policy.npz, so the run can be evaluated) (default: --eval-every)")
     p.add_argument("--protocol-episodes", type=_non_negative_int,
                    help="after training, evaluate each seed's final agent this many episodes under each "
-                        "protocol (Same, DR Dynamics, DR Visual) into <out>/seed_<n>/protocol.json; 0: none (default: 0)")
+                        "protocol (Same, DR Dynamics, DR Visual) into <out>/seed_<n>/protocol.json; 0: none "
+                        "(default: 0)")
     p.add_argument("--keep-checkpoints", type=_positive_int,
                    help="checkpoints kept, newest first (default: 3, or the run's with --resume)")
     p.add_argument("--videos", type=_non_negative_int,
                    help="episodes of the final evaluation (the first N, at most --eval-episodes) written as GIFs "
-                        f"to <out>/seed_<n>/{VIDEO_DIR}/final_step<S>_ep<i>.gif, the camera view beside the tactile imprints "
-                        "(and .mp4 with imageio-ffmpeg), by each seed that trains in this command; 0: none (default: 1, or the run's with --resume)")
+                        f"to <out>/seed_<n>/{VIDEO_DIR}/final_step<S>_ep<i>.gif, the camera view beside the tactile "
+                        "imprints (and .mp4 with imageio-ffmpeg), by each seed that trains in this command; 0: none "
+                        "(default: 1, or the run's with --resume)")
     p.add_argument("--out", type=pathlib.Path,
                    help="run folder, which must not exist yet unless --resume "
                         "(default: runs/<task>-<agent>-<YYYYmmdd-HHMMSS>)")
@@ -178,10 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue the run in RUN_DIR (or --out) from its newest checkpoint, with its saved "
                         "config; only --steps (and the checkpoint flags and --videos) may change (default: off)")
     p.add_argument("--config", type=pathlib.Path, metavar="JSON",
-                   help="JSON file of TrainConfig fields (task, sensors, num_envs, horizon, image_size, "
-                        "chunk_steps, eval_every, eval_episodes, seed) and an \"agent\" object of AgentConfig "
-                        "fields (agent fields may also sit at the top level); a run's config.json works too "
-                        "(default: none)")
+                   help=f"JSON file of TrainConfig fields ({', '.join(TRAIN_SETTABLE)}) and an \"agent\" object "
+                        "of AgentConfig fields (agent fields may also sit at the top level); a run's config.json "
+                        "works too (default: none)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any AgentConfig field (lr=3e-4, tactile_gate=true, stddev_schedule=1,0.1,100000, "
                         "train_dr=none) or TrainConfig field (chunk_steps=100), parsed by the field's type; "
@@ -247,10 +246,8 @@ def _split_fields(data: dict, where: str) -> dict:
 
 
 def _flag_fields(args) -> dict:
-    train = {k: getattr(args, a) for k, a in (("task", "task"), ("sensors", "sensors"), ("num_envs", "num_envs"),
-                                             ("eval_every", "eval_every"), ("eval_episodes", "eval_episodes"),
-                                             ("image_size", "image_size"), ("horizon", "horizon"),
-                                             ("chunk_steps", "chunk_steps")) if getattr(args, a) is not None}
+    names = ("task", "sensors", *(f.name for f in FLAG_FIELDS))
+    train = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
     agent = {}
     if args.steps is not None:
         agent["num_train_steps"] = args.steps

@@ -40,12 +40,17 @@ class TrainConfig:
     task: str = "tactile_reach"
     sensors: tuple[str, ...] = ("camera", "tactile", "proprio")
     agent: AgentConfig = dataclasses.field(default_factory=lambda: make_config("mp_drqv2"))
-    num_envs: int = 1
-    horizon: int = 500
-    image_size: int = 84
-    chunk_steps: int = 500  # iterations (each: one step of every env) per compiled chunk
-    eval_every: int = 10_000  # agent steps between evaluations
-    eval_episodes: int = 5
+    # "flag": the help of a positive-int command-line flag of experiments/run.py (--num-envs, ...).
+    num_envs: int = dataclasses.field(default=1, metadata={"flag": "parallel training envs"})
+    horizon: int = dataclasses.field(default=500, metadata={"flag": "control steps per episode"})
+    image_size: int = dataclasses.field(
+        default=84, metadata={"flag": "camera and tactile image side in pixels, at least 16"})
+    chunk_steps: int = dataclasses.field(default=500, metadata={
+        "flag": "iterations (each: one step of every env) per compiled chunk: one metrics row, and the "
+                "granularity of evaluation and checkpoints"})
+    eval_every: int = dataclasses.field(
+        default=10_000, metadata={"flag": "agent steps between evaluations, checked at chunk ends"})
+    eval_episodes: int = dataclasses.field(default=5, metadata={"flag": "episodes per evaluation"})
     seed: int = 0
 
     @property
