@@ -23,7 +23,7 @@ def test_interface_proprio():
     state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
     assert isinstance(state, vpg.State)
     assert state.obs.shape == (14,) and state.obs.dtype == jnp.float32
-    assert set(state.metrics) == {"success", "contact"}
+    assert set(state.metrics) == {"success", "contact", "reward/reach", "reward/turn"}  # Door's reward terms
     nxt = jax.eval_shape(env.step, state, jax.ShapeDtypeStruct((6,), jnp.float32))
     assert jax.tree.structure(nxt) == jax.tree.structure(state)  # a loop carry for the trainer's scan
     assert nxt.done.dtype == jnp.float32 and nxt.reward.shape == ()
@@ -31,7 +31,7 @@ def test_interface_proprio():
     # of the wrapper's scan keeps its structure.
     state.metrics["reward"] = state.reward
     nxt = jax.eval_shape(env.step, state, jax.ShapeDtypeStruct((6,), jnp.float32))
-    assert set(nxt.metrics) == {"success", "contact", "reward"}
+    assert set(nxt.metrics) == {"success", "contact", "reward/reach", "reward/turn", "reward"}
     if vpg.HAVE_PLAYGROUND:
         from mujoco_playground._src import mjx_env
 

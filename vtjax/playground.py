@@ -134,7 +134,10 @@ class PlaygroundEnv(_Base):
         info["vtjax_metrics"] = s.metrics
         # Keys a wrapper added (Brax's EvalWrapper adds "reward") stay, as Playground's envs keep them:
         # a scan over steps needs the same metrics structure in and out.
-        metrics = {**(carried or {}), "success": s.metrics["success"], "contact": info["contact"].astype(jnp.float32)}
+        # The task's reward terms (reward/reach, ...) as Playground's envs report theirs.
+        terms = {k: v for k, v in s.metrics.items() if k.startswith("reward/")}
+        metrics = {**(carried or {}), "success": s.metrics["success"], "contact": info["contact"].astype(jnp.float32),
+                   **terms}
         return State(data=s.data, obs=self._obs(s.obs), reward=s.reward, done=done.astype(jnp.float32),
                      metrics=metrics, info=info)
 

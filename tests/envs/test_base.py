@@ -81,6 +81,12 @@ def test_step_is_finite_and_counts(compiled):
     assert np.all(np.asarray(s.info["step"]) == 1)
     assert np.all(np.isfinite(np.asarray(s.reward)))
     assert np.all(np.asarray(s.reward) >= 0) and np.all(np.asarray(s.reward) <= 1.0)
+    # The task's reward terms are reported by name; short of success they sum to the reward.
+    terms = {k: np.asarray(v) for k, v in s.metrics.items() if k.startswith("reward/")}
+    assert set(terms) == {f"reward/{k}" for k in {"tactile_reach": ("reach",), "door": ("reach", "turn"),
+                                                  "tactile_lift": ("reach", "grasp")}[env.name]}
+    short = np.asarray(s.metrics["success"]) == 0
+    np.testing.assert_allclose(np.asarray(s.reward)[short], sum(terms.values())[short], rtol=1e-6)
 
 
 def test_auto_reset_at_horizon_keeps_episode_metrics(compiled):

@@ -107,10 +107,14 @@ def test_door_shaped_reward(door):
     d.qpos[door.latch_qpos] = 0.5
     mujoco.mj_forward(m, d)
     dist = np.linalg.norm(d.site_xpos[door.handle_site] - d.site_xpos[door.eef_site])
-    expected = 0.25 * _reach_tanh(dist) + np.clip(0.25 * abs(0.5 / (np.pi / 2)), -0.25, 0.25)
-    reward, success = door.reward(_forward(door, m, d))
+    reach, turn = 0.25 * _reach_tanh(dist), np.clip(0.25 * abs(0.5 / (np.pi / 2)), -0.25, 0.25)
+    dx = _forward(door, m, d)
+    reward, success = door.reward(dx)
     assert not bool(success)
-    assert float(reward) == pytest.approx(expected, rel=1e-4)
+    assert float(reward) == pytest.approx(reach + turn, rel=1e-4)
+    terms = door.reward_terms(dx)  # what state.metrics reports as reward/reach, reward/turn
+    assert set(terms) == {"reach", "turn"}
+    assert float(terms["reach"]) == pytest.approx(reach, rel=1e-4) and float(terms["turn"]) == pytest.approx(turn)
 
 
 def test_door_latch_holds_until_handle_turns(door, compiled_by_task):
@@ -168,4 +172,6 @@ def test_lift_grasp_term(lift):
     assert bool(lift.grasped(dx))
     # The hand is high above the table, so this state also counts as lifted: the shaped
     # term is what the reward pays below the success height.
-    assert float(lift.shaped_reward(dx)) == pytest.approx((_reach_tanh(dist) + 0.25) / 2.25, rel=1e-4)
+    terms = lift.reward_terms(dx)
+    assert float(terms["reach"]) == pytest.approx(_reach_tanh(dist) / 2.25, rel=1e-4)
+    assert float(terms["grasp"]) == pytest.approx(0.25 / 2.25, rel=1e-6)

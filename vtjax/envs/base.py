@@ -43,6 +43,10 @@ class State:
     info: dict[str, Any]
 
 
+def _term_metrics(terms: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    return {f"reward/{k}": jnp.asarray(v, jnp.float32) for k, v in terms.items()}
+
+
 # Contact penetration (m) past which a pad counts as touching: 0.1 mm, well above solver
 # noise (1e-6 m) and well below the imprint of a deliberate press (1-3 mm).
 PAD_CONTACT_DEPTH = 1e-4
@@ -145,9 +149,21 @@ class Env:
     def _gripper_ctrl(self, action: jax.Array) -> jax.Array:
         return jnp.zeros((0,), jnp.float32)
 
-    def reward(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
-        """(reward float32[], success bool[]) of a physics state (after mjx.forward)."""
+    def reward_terms(self, data: mjx.Data) -> dict[str, jax.Array]:
+        """The task's shaped reward terms by name (float32[] each) of a physics state; their sum
+        is the reward short of success."""
         raise NotImplementedError
+
+    def success(self, data: mjx.Data) -> jax.Array:
+        """bool[]: the task is solved in this physics state."""
+        raise NotImplementedError
+
+    def reward(self, data: mjx.Data, terms: dict[str, jax.Array] | None = None) -> tuple[jax.Array, jax.Array]:
+        """(reward float32[], success bool[]) of a physics state (after mjx.forward): 1 on
+        success, else the sum of the reward terms (robosuite's shaped rewards)."""
+        terms = self.reward_terms(data) if terms is None else terms
+        success = self.success(data)
+        return jnp.where(success, 1.0, sum(terms.values())).astype(jnp.float32), success
 
     def _proprio(self, data: mjx.Data) -> jax.Array:
         q = jnp.array(self.arm.qpos)
@@ -232,7 +248,7 @@ class Env:
                 "contact": contact, "final_obs": obs, "final_contact": contact}
         metrics = {"success": zero, "return": zero, "success_any": zero, "contacts": zero,
                    "episode_return": zero, "episode_success": zero, "episode_contacts": zero,
-                   "episodes": zero}
+                   "episodes": zero, **_term_metrics(self.reward_terms(data))}
         return State(data=data, obs=obs, reward=zero, done=jnp.zeros((), bool), metrics=metrics, info=info)
 
     def physics_step(self, sys: dict[str, jax.Array], data: mjx.Data, action: jax.Array,
@@ -261,7 +277,8 @@ class Env:
         action = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
         info = state.info
         data, _ = self.physics_step(info["sys"], state.data, action, info["q_home"])
-        reward, success = self.reward(data)
+        terms = self.reward_terms(data)
+        reward, success = self.reward(data, terms)
         finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
         reward = jnp.where(finite, reward, 0.0).astype(jnp.float32)
         step = info["step"] + 1
@@ -273,6 +290,7 @@ class Env:
         metrics["return"] = met["return"] + reward
         metrics["success_any"] = jnp.maximum(met["success_any"], metrics["success"])
         metrics["contacts"] = met["contacts"] + contact.astype(jnp.float32)
+        metrics.update(_term_metrics({k: jnp.where(finite, v, 0.0) for k, v in terms.items()}))
         new_info = dict(info, step=step, contact=contact, final_obs=obs, final_contact=contact)
         return State(data=data, obs=obs, reward=reward, done=done, metrics=metrics, info=new_info)
 
@@ -306,7 +324,8 @@ class Env:
 
         metrics: success (this step), return / success_any / contacts (the ongoing episode),
         episode_return / episode_success / episode_contacts (the last finished episode),
-        episodes (how many finished). After a reset, info["final_obs"] / info["final_contact"]
+        episodes (how many finished), and reward/<term> for each of the task's reward terms
+        (this step's value, before the success override; `reward_terms`). After a reset, info["final_obs"] / info["final_contact"]
         hold the finished episode's last observation and contact flag (elsewhere they equal
         obs and info["contact"]).
         """

@@ -94,10 +94,8 @@ class TactileReach(Env):
     def success(self, data: mjx.Data) -> jax.Array:
         return self.geom_contact(data, self.pad_geoms, (self.target_geom,), PAD_CONTACT_DEPTH)
 
-    def reward(self, data):
-        success = self.success(data)
-        shaped = reach_reward(self.target_distance(data)) / 2.25
-        return jnp.where(success, 1.0, shaped), success
+    def reward_terms(self, data):
+        return {"reach": reach_reward(self.target_distance(data)) / 2.25}
 
 
 class Door(Env):
@@ -154,12 +152,13 @@ class Door(Env):
     def handle_angle(self, data: mjx.Data) -> jax.Array:
         return data.qpos[self.latch_qpos]
 
-    def reward(self, data):
-        success = self.hinge_angle(data) > self.success_angle
+    def success(self, data):
+        return self.hinge_angle(data) > self.success_angle
+
+    def reward_terms(self, data):
         dist = jnp.linalg.norm(data.site_xpos[self.handle_site] - data.site_xpos[self.eef_site])
-        turn = jnp.clip(0.25 * jnp.abs(self.handle_angle(data) / (jnp.pi / 2)), -0.25, 0.25)
-        shaped = 0.25 * reach_reward(dist) + turn
-        return jnp.where(success, 1.0, shaped), success
+        return {"reach": 0.25 * reach_reward(dist),
+                "turn": jnp.clip(0.25 * jnp.abs(self.handle_angle(data) / (jnp.pi / 2)), -0.25, 0.25)}
 
 
 class TactileLift(Env):
@@ -253,14 +252,10 @@ class TactileLift(Env):
     def success(self, data: mjx.Data) -> jax.Array:
         return self.cube_pos(data)[2] > scenes.TABLE_TOP + self.lift_height
 
-    def shaped_reward(self, data: mjx.Data) -> jax.Array:
-        """The reward below the success height: reach + grasp terms, scaled by 1/2.25."""
+    def reward_terms(self, data):
+        """Below the success height: reach + grasp terms, scaled by 1/2.25."""
         dist = jnp.linalg.norm(data.site_xpos[self.eef_site] - self.cube_pos(data))
-        return (reach_reward(dist) + 0.25 * self.grasped(data).astype(jnp.float32)) / 2.25
-
-    def reward(self, data):
-        success = self.success(data)
-        return jnp.where(success, 1.0, self.shaped_reward(data)), success
+        return {"reach": reach_reward(dist) / 2.25, "grasp": 0.25 * self.grasped(data).astype(jnp.float32) / 2.25}
 
 
 TASK_CLASSES: dict[str, type[Env]] = {"tactile_reach": TactileReach, "door": Door, "tactile_lift": TactileLift}
