@@ -139,9 +139,17 @@ def _mesh_halfspaces(model: mujoco.MjModel, mesh_id: int) -> tuple[np.ndarray, n
     normals[flip], offsets[flip] = -normals[flip], -offsets[flip]
     # The intersection of a non-convex mesh's half-spaces is smaller than the mesh: refuse.
     slack = verts @ normals.T - offsets[None, :]
-    if slack.max() > 1e-6 * max(1.0, np.abs(verts).max()):
+    scale = max(1.0, np.abs(verts).max())
+    if slack.max() > 1e-6 * scale:
         raise ValueError(f"mesh {mesh_id} is not convex; the ray caster supports convex meshes only")
-    return normals, offsets
+    # Triangles of one flat face give the same half-space; one plane per face is the same
+    # polytope with fewer planes for every ray to test (a 16-gon prism: 60 -> 18).
+    keep = []
+    for i in range(len(offsets)):
+        if not any(np.abs(normals[i] - normals[j]).max() < 1e-6 and abs(offsets[i] - offsets[j]) < 1e-9 * scale
+                   for j in keep):
+            keep.append(i)
+    return normals[keep], offsets[keep]
 
 
 def scene_from_model(model: mujoco.MjModel, geoms: Iterable[int] | None = None) -> Scene:
