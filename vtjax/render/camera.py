@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from vtjax.render.raycast import DEFAULT_RAY_CHUNK, cast, map_chunks
+from vtjax.render.raycast import DEFAULT_RAY_CHUNK, cast, cone_may_hit, map_chunks
 from vtjax.render.scene import Scene, effective_rgba
 
 LIGHT_SPOT = int(mujoco.mjtLightType.mjLIGHT_SPOT)
@@ -39,6 +39,8 @@ _NO_MATERIAL_SPECULAR = 0.5
 _NO_MATERIAL_SHININESS = 0.5
 
 DEFAULT_BACKGROUND_RGB = (0.0, 0.0, 0.0)
+# Side of the square pixel tiles the camera casts at a time (see render_camera); 84 = 4 x 21.
+DEFAULT_TILE = 21
 
 
 @struct.dataclass
@@ -232,9 +234,21 @@ def shade(lights: Lights, params: VisualParams, hit_point, normal, geom_id, view
     return color
 
 
+def tile_order(height: int, width: int, tile: int) -> tuple[np.ndarray, np.ndarray]:
+    """Static pixel orders: ``order`` lists the pixels tile by tile (``tile x tile`` squares,
+    row-major; edge tiles repeat their last row / column), ``inverse[p]`` is pixel p's place."""
+    rows, cols = -(-height // tile), -(-width // tile)
+    r = np.minimum(np.arange(rows * tile), height - 1).reshape(rows, 1, tile, 1)
+    c = np.minimum(np.arange(cols * tile), width - 1).reshape(1, cols, 1, tile)
+    order = np.broadcast_to(r * width + c, (rows, cols, tile, tile)).reshape(-1)
+    inverse = np.zeros(height * width, np.int32)
+    inverse[order[::-1]] = np.arange(order.size - 1, -1, -1, dtype=np.int32)  # first occurrence wins
+    return order.astype(np.int32), inverse
+
+
 def render_camera(scene: Scene, lights: Lights, params: VisualParams, geom_xpos, geom_xmat, xpos, xmat,
                   cam_xpos, cam_xmat, camera: int, height: int, width: int, geom_mask=None,
-                  ray_chunk: int | None = DEFAULT_RAY_CHUNK) -> CameraImage:
+                  ray_chunk: int | None = DEFAULT_RAY_CHUNK, tile: int | None = DEFAULT_TILE) -> CameraImage:
     """Renders camera ``camera`` from explicit pose arrays (see :func:`render`).
 
     Args:
@@ -243,7 +257,10 @@ def render_camera(scene: Scene, lights: Lights, params: VisualParams, geom_xpos,
         cam_xpos, cam_xmat: ``[ncam, 3]``, ``[ncam, 3, 3]`` camera poses (world).
         camera, height, width: static ints.
         geom_mask: optional ``[ngeom]`` bool visibility mask.
-        ray_chunk: rays cast per step (static; None = all at once, best on a GPU).
+        ray_chunk: rays cast per step without ``tile`` (static; None = all at once, best on a GPU).
+        tile: static; cast the image in ``tile x tile`` squares, each against only the geoms
+            whose bounding spheres its rays may reach (``raycast.cone_may_hit``): the same
+            image for less work on a CPU. None: ``ray_chunk`` rows at a time, every geom.
     """
     cam_mat = jnp.reshape(jnp.asarray(cam_xmat, jnp.float32), (-1, 3, 3))[camera] @ params.cam_rot[camera]
     cam_pos = jnp.asarray(cam_xpos, jnp.float32)[camera] + jnp.reshape(
@@ -252,15 +269,22 @@ def render_camera(scene: Scene, lights: Lights, params: VisualParams, geom_xpos,
     light_xpos, light_xdir = light_world(lights, params, xpos, xmat)
 
     def trace(dirs):
-        hit = cast(scene, geom_xpos, geom_xmat, cam_pos, dirs, geom_mask=geom_mask)
+        may_hit = None if tile is None else cone_may_hit(scene, geom_xpos, cam_pos, dirs)
+        hit = cast(scene, geom_xpos, geom_xmat, cam_pos, dirs, geom_mask=geom_mask, may_hit=may_hit)
         found = hit.geom_id >= 0
         point = cam_pos + jnp.where(found, hit.dist_m, 0.0)[:, None] * dirs
         color = shade(lights, params, point, hit.normal, hit.geom_id, dirs, light_xpos, light_xdir, -cam_mat[:, 2])
         color = jnp.where(found[:, None], color, params.background_rgb[None])
         return jnp.round(jnp.clip(color, 0.0, 1.0) * 255.0).astype(jnp.uint8), hit.dist_m, hit.geom_id
 
+    dirs = d_cam @ cam_mat.T
     # Shading runs inside the chunks too, so no full-image temporaries are built.
-    rgb, dist_m, geom_id = map_chunks(trace, ray_chunk or d_cam.shape[0], d_cam @ cam_mat.T)
+    if tile is None:
+        rgb, dist_m, geom_id = map_chunks(trace, ray_chunk or d_cam.shape[0], dirs)
+    else:
+        order, inverse = tile_order(height, width, tile)
+        tiled = map_chunks(trace, tile * tile, dirs[order])
+        rgb, dist_m, geom_id = (x[inverse] for x in tiled)
     return CameraImage(
         rgb=rgb.reshape(height, width, 3),
         depth_m=(dist_m * z_per_t).reshape(height, width),
@@ -269,7 +293,7 @@ def render_camera(scene: Scene, lights: Lights, params: VisualParams, geom_xpos,
 
 
 def render(scene: Scene, lights: Lights, params: VisualParams, data, camera: int, height: int, width: int,
-           geom_mask=None, ray_chunk: int | None = DEFAULT_RAY_CHUNK) -> CameraImage:
+           geom_mask=None, ray_chunk: int | None = DEFAULT_RAY_CHUNK, tile: int | None = DEFAULT_TILE) -> CameraImage:
     """Renders camera ``camera`` (static id) of ``data``.
 
     ``data`` is anything with ``geom_xpos, geom_xmat, xpos, xmat, cam_xpos, cam_xmat``: an
@@ -281,4 +305,4 @@ def render(scene: Scene, lights: Lights, params: VisualParams, data, camera: int
     """
     return render_camera(scene, lights, params, data.geom_xpos, data.geom_xmat, data.xpos, data.xmat,
                          data.cam_xpos, data.cam_xmat, camera, height, width, geom_mask=geom_mask,
-                         ray_chunk=ray_chunk)
+                         ray_chunk=ray_chunk, tile=tile)

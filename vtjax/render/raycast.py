@@ -26,6 +26,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from flax import struct
+from jax import custom_batching
 
 from vtjax.render.scene import BOX, CAPSULE, CYLINDER, ELLIPSOID, MESH, PLANE, SPHERE, Scene
 
@@ -240,6 +241,60 @@ def map_chunks(fn, chunk: int, *rays):
     return jax.tree.map(lambda x: x.reshape((k * chunk,) + x.shape[2:])[:n], out)
 
 
+@custom_batching.custom_vmap
+def batch_any(flags):
+    """``flags`` unchanged; under ``vmap``, OR-ed over the batch and returned unbatched.
+
+    What lets a vmapped renderer skip work with ``lax.cond``: a batched predicate would make
+    the cond a select that runs both branches, a batch-wide one keeps it a branch.
+    """
+    return flags
+
+
+@batch_any.def_vmap
+def _batch_any_rule(axis_size, in_batched, flags):
+    return (jnp.any(flags, axis=0) if in_batched[0] else flags), False
+
+
+def sphere_may_hit(scene: Scene, geom_xpos, geom_xmat, center, radius):
+    """``[ngeom]`` bool: the geom's bounding sphere (or a plane's half-space) reaches into the
+    sphere ``(center, radius)``; False guarantees no point of the geom lies inside it."""
+    geom_xpos = jnp.asarray(geom_xpos, jnp.float32)
+    rbound = scene.geom_rbound
+    gap = jnp.linalg.norm(geom_xpos - center, axis=-1) - rbound - radius
+    # A plane's solid is z <= 0 in its frame: out of reach when the sphere is above it.
+    normal = jnp.reshape(jnp.asarray(geom_xmat, jnp.float32), (-1, 3, 3))[:, :, 2]
+    height = jnp.sum((center - geom_xpos) * normal, -1) - radius
+    is_plane = jnp.asarray([i in scene.ids_of(PLANE) for i in range(scene.ngeom)])
+    margin = 1e-6 + 1e-5 * (rbound + radius)  # float32 rounding of the distances
+    return jnp.where(is_plane, height <= margin, gap <= margin)
+
+
+def cone_may_hit(scene: Scene, geom_xpos, origin, dirs):
+    """``[ngeom]`` bool: some ray ``origin + t dirs[i]`` (unit dirs, t >= 0) may reach the geom.
+
+    Bounding sphere against the cone around the rays' mean direction that holds them all:
+    a ray that reaches the sphere (angular radius b seen from the origin) lies within
+    angle + b of the cone's axis. Planes (no bounding sphere) always may.
+    """
+    geom_xpos = jnp.asarray(geom_xpos, jnp.float32)
+    axis = jnp.sum(dirs, 0)
+    axis = axis / jnp.maximum(jnp.linalg.norm(axis), 1e-12)
+
+    def angle(u, v):  # atan2 keeps small angles accurate where arccos of a dot would not
+        return jnp.arctan2(jnp.linalg.norm(jnp.cross(u, v), axis=-1), jnp.sum(u * v, -1))
+
+    half = jnp.max(angle(axis[None], dirs))
+    v = geom_xpos - origin
+    dist = jnp.linalg.norm(v, axis=-1)
+    r = scene.geom_rbound * (1.0 + 1e-4) + 1e-6
+    inside = dist <= r
+    beta = jnp.arcsin(jnp.clip(r / jnp.maximum(dist, 1e-12), 0.0, 1.0))
+    # 1e-3 rad covers the float32 error of the angles (a pixel at 84 px is about 1e-2 rad).
+    near = angle(axis[None], v) <= half + beta + 1e-3
+    return (scene.geom_rbound <= 0) | inside | near
+
+
 def _group_candidates(scene: Scene, ids, geom_xpos, cull, max_per_type):
     """Indices (into ``ids``) of at most ``max_per_type`` geoms nearest the cull sphere."""
     if cull is None or max_per_type is None or len(ids) <= max_per_type:
@@ -251,7 +306,7 @@ def _group_candidates(scene: Scene, ids, geom_xpos, cull, max_per_type):
 
 
 def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull=None, max_per_type=None,
-         ray_chunk=None) -> Hit:
+         ray_chunk=None, may_hit=None) -> Hit:
     """Nearest hit of each ray against the scene's geoms.
 
     Args:
@@ -271,16 +326,20 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
             ``[rays, geoms]`` temporaries stay in cache. On 2 CPU cores with ~40 geoms an
             84 x 84 batch of 16 casts 1.8x faster with chunks of 1176 rays than in one piece;
             None casts all rays at once (what a GPU wants).
+        may_hit: optional ``[ngeom]`` bool, the same for every chunk: False promises that no
+            ray reaches the geom (:func:`cone_may_hit`), or that its hits do not matter
+            (:func:`sphere_may_hit` around the segments of interest). Such a geom reads as a
+            miss, and a geom no environment of a vmapped batch may hit is not tested at all.
 
     Returns:
         :class:`Hit` with ``[n]`` distances (m), geom ids and ``[n, 3]`` world normals.
     """
     if ray_chunk is not None:
         if jnp.ndim(origins) == 1:
-            return map_chunks(lambda d: cast(scene, geom_xpos, geom_xmat, origins, d, geom_mask, cull, max_per_type),
-                              ray_chunk, dirs)
-        return map_chunks(lambda o, d: cast(scene, geom_xpos, geom_xmat, o, d, geom_mask, cull, max_per_type),
-                          ray_chunk, origins, dirs)
+            return map_chunks(lambda d: cast(scene, geom_xpos, geom_xmat, origins, d, geom_mask, cull, max_per_type,
+                                             may_hit=may_hit), ray_chunk, dirs)
+        return map_chunks(lambda o, d: cast(scene, geom_xpos, geom_xmat, o, d, geom_mask, cull, max_per_type,
+                                            may_hit=may_hit), ray_chunk, origins, dirs)
     geom_xpos = jnp.asarray(geom_xpos, jnp.float32)
     geom_xmat = jnp.reshape(jnp.asarray(geom_xmat, jnp.float32), (-1, 3, 3))
     origins = jnp.asarray(origins, jnp.float32)
@@ -288,14 +347,11 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
     n = dirs.shape[0]
     shared = origins.ndim == 1
 
-    best = []  # per group: (dist[n], geom_id[n], normal_world[n, 3])
-    for geom_type, ids in scene.groups:
-        ids_arr = jnp.asarray(ids, jnp.int32)
-        mesh_rows = jnp.arange(len(ids))
-        pick = _group_candidates(scene, ids, geom_xpos, cull, max_per_type) if geom_type != PLANE else None
-        if pick is not None:
-            ids_arr, mesh_rows = ids_arr[pick], mesh_rows[pick]
+    def group_best(geom_type, ids_arr, mesh_rows, slot_live):
+        """Nearest hit among geoms ``ids_arr`` of one type (``slot_live`` False: skipped)."""
         pos, mat, size = geom_xpos[ids_arr], geom_xmat[ids_arr], scene.geom_size[ids_arr]
+        if geom_type == MESH:
+            normals, offsets = scene.mesh_normals[mesh_rows], scene.mesh_offsets[mesh_rows]
         # Rays into each geom's frame: x_local = R^T (x - p).
         if shared:  # [1, G, 3], broadcast against the rays
             o_l = jnp.einsum("gji,gj->gi", mat, origins[None, :] - pos)[None]
@@ -303,12 +359,13 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
             o_l = jnp.einsum("gji,ngj->ngi", mat, origins[:, None, :] - pos[None])
         d_l = jnp.einsum("gji,nj->ngi", mat, dirs)
         if geom_type == MESH:
-            normals, offsets = scene.mesh_normals[mesh_rows], scene.mesh_offsets[mesh_rows]
             t = distance(*_interval_polytope(o_l, d_l, normals[None], offsets[None]))
         else:
             t = distance(*_INTERVAL[geom_type](o_l, d_l, size[None]))
         if geom_mask is not None:
-            t = jnp.where(jnp.asarray(geom_mask)[ids_arr][None], t, _INF)
+            slot_live = jnp.asarray(geom_mask)[ids_arr] & (True if slot_live is None else slot_live)
+        if slot_live is not None:
+            t = jnp.where(slot_live[None], t, _INF)
         k = jnp.argmin(t, axis=1)
         rows = jnp.arange(n)
         t_k = t[rows, k]
@@ -319,7 +376,37 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
         else:
             n_l = _NORMAL[geom_type](p_l, size[k])
         n_w = jnp.einsum("nij,nj->ni", mat[k], n_l)
-        best.append((t_k, ids_arr[k], n_w))
+        return t_k, ids_arr[k], n_w
+
+    def no_hit():
+        return jnp.full((n,), _INF), jnp.full((n,), -1, jnp.int32), jnp.zeros((n, 3))
+
+    best = []  # per group: (dist[n], geom_id[n], normal_world[n, 3])
+    for geom_type, ids in scene.groups:
+        ids_arr = jnp.asarray(ids, jnp.int32)
+        mesh_rows = jnp.arange(len(ids))
+        pick = _group_candidates(scene, ids, geom_xpos, cull, max_per_type) if geom_type != PLANE else None
+        if pick is not None:
+            ids_arr, mesh_rows = ids_arr[pick], mesh_rows[pick]
+        if may_hit is None:
+            best.append(group_best(geom_type, ids_arr, mesh_rows, None))
+            continue
+        # Only the geoms some env may hit, packed first in their order (the dense tie-break),
+        # cast as a group of the smallest static size that holds them all.
+        live = jnp.asarray(may_hit)[ids_arr]
+        live_any = batch_any(live)
+        count = jnp.sum(live_any)
+        order = jnp.argsort(~live_any, stable=True)
+        sizes = sorted({min(2 ** i, len(ids_arr)) for i in range(len(ids_arr).bit_length() + 1)})
+
+        def packed(size, geom_type=geom_type, ids_arr=ids_arr, mesh_rows=mesh_rows, live=live, order=order,
+                   count=count):
+            sel = order[:size]
+            return group_best(geom_type, ids_arr[sel], mesh_rows[sel], live[sel] & (jnp.arange(size) < count))
+
+        branches = [no_hit] + [lambda size=size, packed=packed: packed(size) for size in sizes]
+        size_index = jnp.searchsorted(jnp.asarray(sizes), count) + (count > 0)  # 0: none live
+        best.append(jax.lax.switch(size_index, branches))
 
     if not best:
         return Hit(jnp.full((n,), _INF), jnp.full((n,), -1, jnp.int32), jnp.zeros((n, 3)))

@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from vtjax.render.raycast import DEFAULT_RAY_CHUNK, cast
+from vtjax.render.raycast import DEFAULT_RAY_CHUNK, cast, sphere_may_hit
 from vtjax.render.scene import SUPPORTED_TYPES, Scene, collision_geoms, scene_from_model
 
 DEFAULT_RESOLUTION = 84
@@ -133,7 +133,11 @@ def pad_rays(sensor: TactileSensor, pad_xpos, pad_xmat):
 
 
 def depth(sensor: TactileSensor, geom_xpos, geom_xmat):
-    """``depth_m[res, res]``: distance from the back plane along +z to the nearest felt geom."""
+    """``depth_m[res, res]``: distance from the back plane along +z to the nearest felt geom.
+
+    Exact up to the membrane thickness h; a geom that cannot come within h of the back
+    plane is not tested, so depths beyond h may read inf.
+    """
     geom_xmat = jnp.reshape(jnp.asarray(geom_xmat, jnp.float32), (-1, 3, 3))
     geom_xpos = jnp.asarray(geom_xpos, jnp.float32)
     pad_pos, pad_mat = geom_xpos[sensor.pad_geom], geom_xmat[sensor.pad_geom]
@@ -143,8 +147,10 @@ def depth(sensor: TactileSensor, geom_xpos, geom_xmat):
     # Sphere around the box of ray segments [0, h] that matter.
     center = pad_pos + pad_mat[:, 2] * (h / 2.0 - az)
     radius = float(np.sqrt(ax * ax + ay * ay + (h / 2.0) ** 2))
-    hit = cast(sensor.scene, geom_xpos, geom_xmat, origins, dirs,
-               cull=(center, radius), max_per_type=sensor.max_per_type, ray_chunk=sensor.ray_chunk)
+    # Geoms out of the segments' reach are skipped: the imprint clips their hits away anyway.
+    may_hit = sphere_may_hit(sensor.scene, geom_xpos, geom_xmat, center, radius)
+    hit = cast(sensor.scene, geom_xpos, geom_xmat, origins, dirs, cull=(center, radius),
+               max_per_type=sensor.max_per_type, ray_chunk=sensor.ray_chunk, may_hit=may_hit)
     return hit.dist_m.reshape(sensor.resolution, sensor.resolution)
 
 
