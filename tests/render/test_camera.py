@@ -217,6 +217,23 @@ def test_jit_vmap_over_states_and_params_equals_one_at_a_time(prim_model, prim_s
     assert not np.array_equal(batched.geom_id[0], batched.geom_id[1])
 
 
+def test_tiles_cull_without_changing_the_image(prim_model, prim_scene):
+    # vmapped, so the batch-wide skip runs; tile 5 does not divide 48 x 64 (edge tiles repeat).
+    scene, lights, params = prim_scene
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *_moved_states(prim_model, 3))
+
+    def images(tile):
+        fn = lambda s: C.render(scene, lights, params, s, camera=0, height=H, width=W, tile=tile)  # noqa: E731
+        return jax.device_get(jax.jit(jax.vmap(fn))(batch))
+
+    whole = images(None)
+    for tile in (5, C.DEFAULT_TILE):
+        tiled = images(tile)
+        np.testing.assert_array_equal(tiled.geom_id, whole.geom_id)
+        np.testing.assert_allclose(tiled.depth_m, whole.depth_m, rtol=1e-6)
+        assert np.abs(tiled.rgb.astype(int) - whole.rgb.astype(int)).max() <= 1
+
+
 def test_ray_chunking_does_not_change_the_image(prim_data, prim_scene, our_views):
     scene, lights, params = prim_scene
     whole = jax.device_get(jax.jit(C.render, static_argnames=("camera", "height", "width", "ray_chunk"))(

@@ -293,3 +293,13 @@ def test_shared_origin_equals_per_ray_origins(prim_model, prim_data, jit_cast):
     np.testing.assert_array_equal(np.asarray(shared.geom_id), np.asarray(per_ray.geom_id))
     np.testing.assert_allclose(np.asarray(shared.dist_m), np.asarray(per_ray.dist_m), atol=2e-6)
     np.testing.assert_allclose(np.asarray(shared.normal), np.asarray(per_ray.normal), atol=5e-5)
+
+
+def test_batch_any_ors_over_the_vmapped_batch_only():
+    x = jnp.array([[False, False], [False, True]])
+    np.testing.assert_array_equal(jax.jit(R.batch_any)(x), x)
+    np.testing.assert_array_equal(jax.jit(jax.vmap(R.batch_any))(x), [[False, True], [False, True]])
+    # Inside vmap the result is unbatched, so a cond on it stays a branch taken by every env.
+    f = jax.vmap(lambda v: jax.lax.cond(R.batch_any(v > 0), lambda: v * 2, lambda: v))
+    np.testing.assert_array_equal(jax.jit(f)(jnp.array([-1.0, -2.0])), [-1.0, -2.0])
+    np.testing.assert_array_equal(jax.jit(f)(jnp.array([-1.0, 2.0])), [-2.0, 4.0])
