@@ -369,9 +369,16 @@ def torch_available() -> tuple[bool, str]:
 def bench_torch_update(config_name: str, batch: int, size: int, updates_per_call: int, seconds: float,
                        threads: int | None = None) -> dict:
     """PyTorch DrQ-v2 updates/s of the same shapes as `bench_agent_update` (eager, CPU)."""
+    import importlib.util
+
     import torch
 
-    import torch_drqv2  # experiments/, beside this script
+    # Loaded from beside this script by path: the script may be loaded from elsewhere (the tests).
+    torch_drqv2 = sys.modules.get("torch_drqv2")
+    if torch_drqv2 is None:
+        spec = importlib.util.spec_from_file_location("torch_drqv2", pathlib.Path(__file__).with_name("torch_drqv2.py"))
+        torch_drqv2 = sys.modules["torch_drqv2"] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(torch_drqv2)
 
     variant, sensors = AGENT_CONFIGS[config_name]
     spec, action_size = frame_spec(AGENT_TASK, sensors, size)
