@@ -212,6 +212,15 @@ def format_s(seconds: float) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
+def evaluation_record(result: dict) -> dict:
+    """One evaluation's record, as eval.json and each protocol of protocol.json hold it: the
+    episode count, return mean / std, success rate, mean contact steps and the per-episode
+    arrays."""
+    return {"episodes": len(np.asarray(result["return"])),
+            **{k.removeprefix("eval_"): v for k, v in _eval_summary(result).items()},
+            "per_episode": {k: np.asarray(v).tolist() for k, v in result.items()}}
+
+
 def _eval_summary(result: dict) -> dict:
     ret = np.asarray(result["return"], np.float64)
     return {"eval_return_mean": float(ret.mean()), "eval_return_std": float(ret.std()),
@@ -543,9 +552,7 @@ def train_run(trainer, cfg: TrainConfig, run_dirs: dict, opts: RunOptions, resum
         if s not in last_result:  # resumed at or past the target: evaluate the restored agent
             last_result[s], _ = evaluate(j, step)
         result = last_result[s]
-        final = {"step": step, "seed": s, "episodes": len(np.asarray(result["return"])),
-                 **{k.removeprefix("eval_"): v for k, v in _eval_summary(result).items()},
-                 "per_episode": {k: np.asarray(v).tolist() for k, v in result.items()}}
+        final = {"step": step, "seed": s, **evaluation_record(result)}
         write_json(run_dirs[s] / EVAL_FILE, final)
         if opts.videos:
             # After eval.json: a video that cannot be made (a missing Pillow, a full disk) costs the
@@ -567,7 +574,8 @@ def train_run(trainer, cfg: TrainConfig, run_dirs: dict, opts: RunOptions, resum
             protocol.update(step=step, seed=s, wall_s=round(time.perf_counter() - t0, 1))
             write_json(run_dirs[s] / PROTOCOL_FILE, protocol)
             log(f"{label[s]}protocols of the final agent: " + ", ".join(
-                f"{k} {v['mean']:.1f} ± {v['std']:.1f}" for k, v in protocol.items() if isinstance(v, dict)))
+                f"{k} {v['return_mean']:.1f} ± {v['return_std']:.1f}" for k, v in protocol.items()
+                if isinstance(v, dict)))
         finals[s] = final
     return finals
 
@@ -577,15 +585,13 @@ PROTOCOL_KEY = 10**9  # a seed's protocol episodes: fold_in(key(seed), PROTOCOL_
 
 def evaluate_protocols(trainer, agent, key, episodes: int) -> dict:
     """`agent` under Same, DR Dynamics and DR Visual, `episodes` each: per protocol the
-    per-episode arrays and mean / std (what protocol.json holds)."""
+    `evaluation_record` of its episodes (what protocol.json holds)."""
     out = {}
     for name, dr in PROTOCOL_DR.items():
         t0 = time.perf_counter()
         r = jax.device_get(evaluation(trainer.config, dr, episodes)(agent, key))
         log(f"  {name}: {episodes} episodes in {time.perf_counter() - t0:.0f} s")  # minutes each on a CPU
-        out[name] = {"mean": float(np.mean(r["return"])), "std": float(np.std(r["return"])),
-                     "success_rate": float(np.mean(r["success"])), "contacts_mean": float(np.mean(r["contacts"])),
-                     "episodes": episodes, **{k: np.asarray(v).tolist() for k, v in r.items()}}
+        out[name] = evaluation_record(r)
     return out
 
 

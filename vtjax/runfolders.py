@@ -222,12 +222,9 @@ class Run:
         protocols = {}
         for p in PROTOCOLS:
             v = proto.get(p)
-            if isinstance(v, dict) and _num(v.get("mean")) is not None:
+            if isinstance(v, dict) and _num(v.get("return_mean")) is not None:
                 protocols[p] = {"label": PROTOCOL_LABELS[p], "dr": PROTOCOL_DR[p], "seed": seed, "step": step,
-                                "episodes": v.get("episodes"), "return_mean": float(v["mean"]),
-                                "return_std": float(v.get("std") or 0.0), "success_rate": v.get("success_rate"),
-                                "contacts_mean": v.get("contacts_mean"),
-                                "per_episode": {k: v[k] for k in ("return", "success", "contacts") if k in v}}
+                                "return_std": 0.0, **v}
         seeds = {}
         for s, (ret, st, _) in per_seed.items():
             if ret:
@@ -240,7 +237,8 @@ class Run:
             training = {"seeds": [s for s, (ret, _, _) in per_seed.items() if ret], "episodes": len(every),
                         "episodes_per_seed": len(per_seed[best][0]), "return_mean": mean,
                         "return_std": std, "success_rate": None}
-        return {"source": PROTOCOL_FILE, "task": self.task, "agent": self.variant, "training": training, "seeds": seeds, "best_seed": seed, "best_step": step, "protocols": protocols,
+        return {"source": PROTOCOL_FILE, "task": self.task, "agent": self.variant, "training": training,
+                "seeds": seeds, "best_seed": seed, "best_step": step, "protocols": protocols,
                 "protocol_seeds": sorted(with_protocol)}
 
     def curves(self) -> list[Curve]:

@@ -509,7 +509,8 @@ def test_several_seeds_train_in_one_program_in_seed_folders(fake, capsys, tmp_pa
     assert call([*FAST, "--steps", "40", "--seeds", "3,", "--out", str(alone)], capsys)[0] == 0
     one = json.loads((alone / "seed_3" / "eval.json").read_text())
     assert one["per_episode"] == finals[3]["per_episode"]
-    assert [r["critic_loss"] for r in _rows(alone / "seed_3")[0]] == [r["critic_loss"] for r in _rows(out / "seed_3")[0]]
+    assert [r["critic_loss"] for r in _rows(alone / "seed_3")[0]] == \
+        [r["critic_loss"] for r in _rows(out / "seed_3")[0]]
 
 
 def test_no_checkpoints_and_the_final_agents_protocols(fake, capsys, tmp_path, monkeypatch):
@@ -535,8 +536,8 @@ def test_no_checkpoints_and_the_final_agents_protocols(fake, capsys, tmp_path, m
         assert protocol["seed"] == seed and protocol["step"] == 40
         assert set(protocol) >= {"same", "dr_dynamics", "dr_visual"}
         for name in ("same", "dr_dynamics", "dr_visual"):
-            assert protocol[name]["episodes"] == 4 and len(protocol[name]["return"]) == 4
-            assert protocol[name]["mean"] == pytest.approx(np.mean(protocol[name]["return"]))
+            assert protocol[name]["episodes"] == 4 and len(protocol[name]["per_episode"]["return"]) == 4
+            assert protocol[name]["return_mean"] == pytest.approx(np.mean(protocol[name]["per_episode"]["return"]))
     record = json.loads((out / "config.json").read_text())
     assert record["checkpoint_every"] == 0 and record["protocol_episodes"] == 4
     assert "protocols of the final agent" in err
@@ -548,7 +549,8 @@ def test_no_checkpoints_and_the_final_agents_protocols(fake, capsys, tmp_path, m
     best = max(finals, key=lambda s: finals[s]["return_mean"])
     assert evaluation["best_seed"] == best and evaluation["training"]["episodes"] == 6
     best_protocol = json.loads((out / f"seed_{best}" / "protocol.json").read_text())
-    assert evaluation["protocols"]["dr_visual"]["return_mean"] == pytest.approx(best_protocol["dr_visual"]["mean"])
+    assert evaluation["protocols"]["dr_visual"]["return_mean"] == \
+        pytest.approx(best_protocol["dr_visual"]["return_mean"])
 
 
 def test_resume_of_several_seeds_continues_each_and_starts_missing_ones(fake, capsys, tmp_path):

@@ -110,10 +110,10 @@ def _run_folder(dst, seeds: dict):
         if same_mean is not None:
             per = {"return": [same_mean] * 2, "success": [0.0, 1.0], "contacts": [3.0, 5.0]}
             (d / "protocol.json").write_text(json.dumps({
-                "same": {"mean": same_mean, "std": 0.0, "success_rate": 0.5, "contacts_mean": 4.0, "episodes": 2,
-                         **per},
-                "dr_visual": {"mean": 40.0, "std": 2.0, "success_rate": 0.0, "contacts_mean": 1.0, "episodes": 2,
-                              **per},
+                "same": {"episodes": 2, "return_mean": same_mean, "return_std": 0.0, "success_rate": 0.5,
+                         "contacts_mean": 4.0, "per_episode": per},
+                "dr_visual": {"episodes": 2, "return_mean": 40.0, "return_std": 2.0, "success_rate": 0.0,
+                              "contacts_mean": 1.0, "per_episode": per},
                 "step": 100000, "seed": seed, "wall_s": 1.0}))
 
 
