@@ -7,7 +7,7 @@ adapter's `env.batch_step` called from Python with the state kept on the device 
 blocked on each step, as any host loop must); `numpy`, `VectorEnv.step` with NumPy actions
 and NumPy observations, rewards, flags and info out; `torch`, the same with torch tensors in
 and out through DLPack. The modes are timed in turn within each round. With `--playground`, two more rows on programs of their own: `advance`,
-the vmapped `env.advance` (a step without auto-reset, what Playground's interface asks for),
+the vmapped task-env step (`env.unwrapped.step`: no auto-reset, what Playground's interface asks for),
 and `playground`, the vmapped step of `vtjax.playground`'s MjxEnv adapter; their difference is
 the adapter's (overhead_ms against `advance`). Prints one JSON line per mode: median ms per
 step over the steps.
@@ -49,7 +49,7 @@ def _playground_fns(a, actions) -> dict:
     pg = vpg.make(a.task, sensors=tuple(a.sensors.split(",")), image_size=a.image_size)
     keys = jax.random.split(jax.random.key(0), a.num_envs)
     states = {"advance": jax.jit(jax.vmap(pg.env.reset))(keys), "playground": jax.jit(jax.vmap(pg.reset))(keys)}
-    steps = {"advance": jax.jit(jax.vmap(pg.env.advance)), "playground": jax.jit(jax.vmap(pg.step))}
+    steps = {"advance": jax.jit(jax.vmap(pg.env.step)), "playground": jax.jit(jax.vmap(pg.step))}
 
     def one(mode):
         def call():

@@ -96,8 +96,9 @@ class PlaygroundEnv(_Base):
 
     def __init__(self, task: str, sensors=("proprio",), dr=None, image_size: int = 84, camera: str = "agentview",
                  **task_kwargs):
+        # The task env itself: Playground's wrappers do the episode bookkeeping.
         self.env = vtjax.make(task, sensors=sensors, dr=dr, horizon=NO_TIME_LIMIT, image_size=image_size,
-                              camera=camera, **task_kwargs)
+                              camera=camera, **task_kwargs).unwrapped
         super().__init__(_config(ctrl_dt=CONTROL_DT, sim_dt=float(self.env.mj_model.opt.timestep)))
         assert self.n_substeps == scenes.N_SUBSTEPS, (self.n_substeps, scenes.N_SUBSTEPS)
         self.task = task
@@ -129,29 +130,23 @@ class PlaygroundEnv(_Base):
                 out[f"pixels/{name}"] = obs[name].astype(jnp.float32) / 255.0
         return out
 
-    def _wrap(self, s: vtjax.State, done: jax.Array, carried: dict | None = None) -> State:
-        info = {k: v for k, v in s.info.items() if k not in ("final_obs", "final_contact")}
-        info["vtjax_metrics"] = s.metrics
+    def _wrap(self, s: vtjax.State, carried: dict | None = None) -> State:
         # Keys a wrapper added (Brax's EvalWrapper adds "reward") stay, as Playground's envs keep them:
         # a scan over steps needs the same metrics structure in and out.
         # The task's reward terms (reward/reach, ...) as Playground's envs report theirs.
         terms = {k: v for k, v in s.metrics.items() if k.startswith("reward/")}
-        metrics = {**(carried or {}), "success": s.metrics["success"], "contact": info["contact"].astype(jnp.float32),
+        metrics = {**(carried or {}), "success": s.metrics["success"], "contact": s.info["contact"].astype(jnp.float32),
                    **terms}
-        return State(data=s.data, obs=self._obs(s.obs), reward=s.reward, done=done.astype(jnp.float32),
-                     metrics=metrics, info=info)
+        return State(data=s.data, obs=self._obs(s.obs), reward=s.reward, done=s.done.astype(jnp.float32),
+                     metrics=metrics, info=s.info)
 
     def reset(self, rng: jax.Array) -> State:
-        s = self.env.reset(rng)
-        return self._wrap(s, jnp.zeros((), bool))
+        return self._wrap(self.env.reset(rng))
 
     def step(self, state: State, action: jax.Array) -> State:
-        info = dict(state.info)
-        metrics = info.pop("vtjax_metrics")
-        inner = vtjax.State(data=state.data, obs={}, reward=state.reward, done=state.done > 0, metrics=metrics,
-                            info=info)
-        s = self.env.advance(inner, action)
-        return self._wrap(s, s.done, carried=state.metrics)
+        inner = vtjax.State(data=state.data, obs={}, reward=state.reward, done=state.done > 0, metrics={},
+                            info=state.info)
+        return self._wrap(self.env.step(inner, action), carried=state.metrics)
 
 
 def make(task: str, sensors=("proprio",), dr=None, image_size: int = 84, camera: str = "agentview",

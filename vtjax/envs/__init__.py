@@ -1,4 +1,5 @@
-"""Environments: `make(task, sensors, dr, horizon)` -> a pure reset/step Env."""
+"""Environments: `make(task, sensors, dr, horizon)` -> a pure reset/step env (a task `Env`
+under the `Episodes` wrapper: running totals and the auto-reset)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from collections.abc import Iterable
 from vtjax._checks import is_int
 from vtjax.envs.base import Env, State
 from vtjax.envs.tasks import TASK_CLASSES
+from vtjax.envs.wrappers import Episodes, Wrapper
 
 TASKS: tuple[str, ...] = ("tactile_reach", "door", "tactile_lift")
 SENSORS: tuple[str, ...] = ("camera", "tactile", "proprio")
@@ -30,8 +32,9 @@ def _as_tuple(value: str | Iterable[str] | None, what: str) -> tuple[str, ...]:
 
 
 def make(task: str, sensors: str | Iterable[str] = ("proprio",), dr: str | Iterable[str] | None = None,
-         horizon: int = 500, image_size: int = 84, camera: str = "agentview", **task_kwargs) -> Env:
-    """Builds the environment of `task` (one of TASKS).
+         horizon: int = 500, image_size: int = 84, camera: str = "agentview", **task_kwargs) -> Episodes:
+    """Builds the environment of `task` (one of TASKS): the task env under `Episodes`, whose
+    `step` auto-resets (`.unwrapped` is the task env, whose `step` ends at `done`).
 
     sensors: any of SENSORS ("camera", "tactile", "proprio"), as a tuple or "camera,proprio".
     dr:      None, "dynamics", "visual", or a tuple of them: per-episode domain randomisation.
@@ -61,8 +64,8 @@ def make(task: str, sensors: str | Iterable[str] = ("proprio",), dr: str | Itera
     if camera not in CAMERAS:
         raise ValueError(f"unknown camera {camera!r}; valid cameras: {', '.join(CAMERAS)}")
     ordered = tuple(s for s in SENSORS if s in sensors)
-    return TASK_CLASSES[task](sensors=ordered, dr=dr, horizon=horizon, image_size=image_size, camera=camera,
-                              **task_kwargs)
+    return Episodes(TASK_CLASSES[task](sensors=ordered, dr=dr, horizon=horizon, image_size=image_size,
+                                       camera=camera, **task_kwargs))
 
 
-__all__ = ["CAMERAS", "DR_MODES", "Env", "SENSORS", "State", "TASKS", "make"]
+__all__ = ["CAMERAS", "DR_MODES", "Env", "Episodes", "SENSORS", "State", "TASKS", "Wrapper", "make"]

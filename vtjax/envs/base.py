@@ -6,6 +6,9 @@ every method is a pure function of its arguments, so `jax.jit(env.step)` and
 random geometry, domain randomisation) is drawn from a key in `reset` and kept in
 `state.info["sys"]`: a small dict of model fields that `step` writes into the MJX model, so
 that each environment of a vmapped batch has its own physics.
+
+An `Env` is one episode: its `step` sets `done` at the horizon and stops there. Running totals
+and the auto-reset are the `vtjax.envs.wrappers.Episodes` wrapper's (what `vtjax.make` returns).
 """
 
 from __future__ import annotations
@@ -30,8 +33,9 @@ class State:
     data:    mjx.Data of the current physics state
     obs:     dict of observations, one entry per selected sensor
     reward:  float32[] reward of the last step
-    done:    bool[] the last step ended the episode (the state already holds the next reset)
-    metrics: dict of float32[] (see Env.step)
+    done:    bool[] the last step ended the episode (under `Episodes`: the state already holds
+             the next episode's start)
+    metrics: dict of float32[] (see Env.step and wrappers.Episodes)
     info:    dict of bookkeeping (step counter, reset key, per-episode model fields)
     """
 
@@ -73,7 +77,8 @@ def _id(m: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
 
 
 class Env:
-    """Base class of the three tasks. Subclasses set the scene and the task's pure hooks."""
+    """Base class of the three tasks: physics, reward and observations of one episode.
+    Subclasses set the scene and the task's pure hooks."""
 
     name: str = ""
     end_effector: str = "palm"
@@ -118,6 +123,11 @@ class Env:
         self.tactile_sensors = tuple(
             render.tactile_sensor(m, g, exclude_geoms=self.robot_geoms, resolution=self.image_size)
             for g in self.pad_geoms)
+
+    @property
+    def unwrapped(self) -> "Env":
+        """The task env itself (as a wrapper's `unwrapped`)."""
+        return self
 
     @property
     def task_kwargs(self) -> dict:
@@ -239,17 +249,18 @@ class Env:
         return None
 
     def reset(self, key: jax.Array) -> State:
-        """A fresh episode from `key` (a jax PRNG key). Pure; vmap over keys for a batch."""
+        """A fresh episode from `key` (a jax PRNG key). Pure; vmap over keys for a batch.
+
+        The state's own key (`info["key"]`) is the one the next episode resets from
+        (`vtjax.envs.wrappers.Episodes`)."""
         key, sub = jax.random.split(key)
         data, sys, q_home, visual = self._reset_physics(sub)
         obs, contact = self._observe(data, sys, visual)
-        zero = jnp.zeros((), jnp.float32)
         info = {"step": jnp.zeros((), jnp.int32), "key": key, "sys": sys, "q_home": q_home, "visual": visual,
-                "contact": contact, "final_obs": obs, "final_contact": contact}
-        metrics = {"success": zero, "return": zero, "success_any": zero, "contacts": zero,
-                   "episode_return": zero, "episode_success": zero, "episode_contacts": zero,
-                   "episodes": zero, **_term_metrics(self.reward_terms(data))}
-        return State(data=data, obs=obs, reward=zero, done=jnp.zeros((), bool), metrics=metrics, info=info)
+                "contact": contact}
+        metrics = {"success": jnp.zeros((), jnp.float32), **_term_metrics(self.reward_terms(data))}
+        return State(data=data, obs=obs, reward=jnp.zeros((), jnp.float32), done=jnp.zeros((), bool),
+                     metrics=metrics, info=info)
 
     def physics_step(self, sys: dict[str, jax.Array], data: mjx.Data, action: jax.Array,
                      q_home: jax.Array) -> tuple[mjx.Data, jax.Array]:
@@ -272,8 +283,14 @@ class Env:
         data, ctrls = jax.lax.scan(substep, data, None, length=self.n_substeps)
         return data, ctrls
 
-    def advance(self, state: State, action: jax.Array) -> State:
-        """One control step without the auto-reset: `done` is set, the state is the episode's last."""
+    def step(self, state: State, action: jax.Array) -> State:
+        """One control step (action float32[action_size] in [-1, 1]), without an auto-reset:
+        `done` is set at the horizon or on a non-finite physics state (reward 0 there).
+
+        metrics: success (this step) and reward/<term> for each of the task's reward terms
+        (this step's value, before the success override; `reward_terms`). Keys a wrapper put
+        in `metrics` or `info` are carried through.
+        """
         action = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
         info = state.info
         data, _ = self.physics_step(info["sys"], state.data, action, info["q_home"])
@@ -284,58 +301,10 @@ class Env:
         step = info["step"] + 1
         done = (step >= self.horizon) | ~finite
         obs, contact = self._observe(data, info["sys"], info["visual"])
-        met = state.metrics
-        metrics = dict(met)
-        metrics["success"] = success.astype(jnp.float32)
-        metrics["return"] = met["return"] + reward
-        metrics["success_any"] = jnp.maximum(met["success_any"], metrics["success"])
-        metrics["contacts"] = met["contacts"] + contact.astype(jnp.float32)
+        metrics = dict(state.metrics, success=success.astype(jnp.float32))
         metrics.update(_term_metrics({k: jnp.where(finite, v, 0.0) for k, v in terms.items()}))
-        new_info = dict(info, step=step, contact=contact, final_obs=obs, final_contact=contact)
-        return State(data=data, obs=obs, reward=reward, done=done, metrics=metrics, info=new_info)
-
-    def auto_reset(self, state: State) -> State:
-        """Where `state.done`: a fresh episode, with the finished one's totals in `episode_*`
-        metrics and its last observation in `info["final_obs"]`. Elsewhere: unchanged."""
-        done = state.done
-        info = state.info
-        key, sub = jax.random.split(info["key"])
-        r_data, r_sys, r_q_home, r_visual = self._reset_physics(sub)
-        r_obs, r_contact = self._observe(r_data, r_sys, r_visual)
-        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), a, b)
-        met = state.metrics
-        zero = jnp.zeros((), jnp.float32)
-        metrics = dict(met)
-        for name in ("return", "success", "contacts"):
-            ongoing = "success_any" if name == "success" else name
-            metrics[f"episode_{name}"] = jnp.where(done, met[ongoing], met[f"episode_{name}"])
-            metrics[ongoing] = jnp.where(done, zero, met[ongoing])
-        metrics["episodes"] = met["episodes"] + done.astype(jnp.float32)
-        new_info = {"step": jnp.where(done, 0, info["step"]), "key": pick(key, info["key"]),
-                    "sys": pick(r_sys, info["sys"]), "q_home": pick(r_q_home, info["q_home"]),
-                    "visual": pick(r_visual, info["visual"]),
-                    "contact": pick(r_contact, info["contact"]), "final_obs": state.obs,
-                    "final_contact": info["contact"]}
-        return state.replace(data=pick(r_data, state.data), obs=pick(r_obs, state.obs), metrics=metrics,
-                             info=new_info)
-
-    def step(self, state: State, action: jax.Array) -> State:
-        """Advances one control step (action float32[action_size] in [-1, 1]); auto-resets.
-
-        metrics: success (this step), return / success_any / contacts (the ongoing episode),
-        episode_return / episode_success / episode_contacts (the last finished episode),
-        episodes (how many finished), and reward/<term> for each of the task's reward terms
-        (this step's value, before the success override; `reward_terms`). After a reset, info["final_obs"] / info["final_contact"]
-        hold the finished episode's last observation and contact flag (elsewhere they equal
-        obs and info["contact"]).
-        """
-        return self.auto_reset(self.advance(state, action))
-
-    def batch_step(self, states: State, actions: jax.Array) -> State:
-        """`jax.vmap(env.step)` over a batch, but the reset branch (and its rendering) only runs
-        on steps where some environment is done: equal results, less work per step."""
-        stepped = jax.vmap(self.advance)(states, actions)
-        return jax.lax.cond(jnp.any(stepped.done), jax.vmap(self.auto_reset), lambda s: s, stepped)
+        return State(data=data, obs=obs, reward=reward, done=done, metrics=metrics,
+                     info=dict(info, step=step, contact=contact))
 
     def _with_sizes(self, scene, sys: dict[str, jax.Array]):
         """The render scene with this episode's geom sizes (TactileLift's cube)."""

@@ -1,0 +1,107 @@
+"""The Episodes wrapper over a toy task env (no physics: nothing to compile), against hand-kept
+totals; the real tasks under it are test_base.py's (auto-reset at the horizon, batch_step)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import vtjax
+from vtjax.envs import Episodes, State, Wrapper
+
+HORIZON = 3
+
+
+class Toy:
+    """A task env's interface: position x += action, reward x, contact when x > 1, success when
+    x > 2, done at the horizon. A reset draws x0 from its key and keeps the next key."""
+
+    horizon = HORIZON
+    name = "toy"
+
+    @property
+    def unwrapped(self):
+        return self
+
+    def reset(self, key):
+        key, sub = jax.random.split(key)
+        x = jax.random.uniform(sub, ())
+        info = {"step": jnp.zeros((), jnp.int32), "key": key, "contact": x > 1.0}
+        return State(data={"x": x}, obs={"x": x}, reward=jnp.zeros(()), done=jnp.zeros((), bool),
+                     metrics={"success": jnp.zeros(()), "reward/x": jnp.zeros(())}, info=info)
+
+    def step(self, state, action):
+        x = state.data["x"] + action
+        step = state.info["step"] + 1
+        metrics = dict(state.metrics, success=(x > 2.0).astype(jnp.float32), **{"reward/x": x})
+        return State(data={"x": x}, obs={"x": x}, reward=x, done=step >= self.horizon, metrics=metrics,
+                     info=dict(state.info, step=step, contact=x > 1.0))
+
+
+def test_totals_auto_reset_and_final_observation_against_hand_kept_ones():
+    env = Episodes(Toy())
+    s = env.reset(jax.random.key(0))
+    x0 = float(s.obs["x"])
+    assert set(s.metrics) == {"success", "reward/x", "return", "success_any", "contacts", "episode_return",
+                              "episode_success", "episode_contacts", "episodes"}
+    actions = [0.5, 0.7, 1.0, 0.2]
+    x, ret, contacts, any_success = x0, 0.0, 0, 0.0
+    for t, a in enumerate(actions[:HORIZON]):
+        s = env.step(s, jnp.float32(a))
+        x += a
+        ret, contacts, any_success = ret + x, contacts + (x > 1.0), max(any_success, float(x > 2.0))
+        if t < HORIZON - 1:
+            assert not bool(s.done)
+            np.testing.assert_allclose(float(s.metrics["return"]), ret, rtol=1e-6)
+            assert float(s.metrics["contacts"]) == contacts and float(s.metrics["episodes"]) == 0
+            np.testing.assert_allclose(float(s.info["final_obs"]["x"]), x, rtol=1e-6)
+    # The horizon's step: done, the finished episode's totals kept, a fresh episode in the state.
+    assert bool(s.done) and float(s.metrics["episodes"]) == 1
+    np.testing.assert_allclose(float(s.metrics["episode_return"]), ret, rtol=1e-6)
+    assert float(s.metrics["episode_contacts"]) == contacts and float(s.metrics["episode_success"]) == any_success
+    assert float(s.metrics["return"]) == 0 and float(s.metrics["contacts"]) == 0
+    np.testing.assert_allclose([float(s.reward), float(s.metrics["reward/x"])], x, rtol=1e-6)  # the last step's
+    np.testing.assert_allclose(float(s.info["final_obs"]["x"]), x, rtol=1e-6)
+    assert bool(s.info["final_contact"]) == (x > 1.0) and int(s.info["step"]) == 0
+    fresh = Toy().reset(env.reset(jax.random.key(0)).info["key"])  # the next episode: from the state's key
+    assert float(s.obs["x"]) == float(fresh.obs["x"]) and float(s.data["x"]) == float(fresh.data["x"])
+    assert bool(jnp.all(jax.random.key_data(s.info["key"]) == jax.random.key_data(fresh.info["key"])))
+    # advance never resets: at the horizon the state is the episode's last.
+    last = env.advance(env.advance(env.advance(env.reset(jax.random.key(0)), 0.5), 0.7), 1.0)
+    assert bool(last.done) and int(last.info["step"]) == HORIZON and float(last.metrics["episodes"]) == 0
+
+
+def test_batch_step_equals_vmapped_step():
+    env = Episodes(Toy())
+    s = jax.vmap(env.reset)(jax.random.split(jax.random.key(1), 4))
+    s = jax.vmap(env.step)(s, jnp.ones(4))  # one step ahead of the next: dones at different steps
+    s = s.replace(info=dict(s.info, step=s.info["step"].at[:2].set(0)))
+    a, b = s, s
+    for t in range(2 * HORIZON):
+        a, b = jax.vmap(env.step)(a, jnp.full(4, 0.3)), jax.jit(env.batch_step)(b, jnp.full(4, 0.3))
+        for x, y in zip(jax.tree.leaves(jax.tree.map(_data, a)), jax.tree.leaves(jax.tree.map(_data, b))):
+            np.testing.assert_array_equal(x, y)
+    # Without a done the state is advance's.
+    s = jax.vmap(env.reset)(jax.random.split(jax.random.key(2), 4))
+    out, ref = jax.jit(env.batch_step)(s, jnp.zeros(4)), jax.vmap(env.advance)(s, jnp.zeros(4))
+    assert not bool(jnp.any(out.done)) and np.all(np.asarray(out.info["step"]) == 1)
+    for x, y in zip(jax.tree.leaves(jax.tree.map(_data, out)), jax.tree.leaves(jax.tree.map(_data, ref))):
+        np.testing.assert_array_equal(x, y)
+
+
+def _data(x):
+    return jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else np.asarray(x)
+
+
+def test_a_wrapper_forwards_attributes_and_unwraps():
+    core = Toy()
+    env = Episodes(Wrapper(core))
+    assert env.horizon == HORIZON and env.name == "toy" and env.unwrapped is core
+    assert repr(env).startswith("Episodes(Wrapper(")
+
+
+def test_make_returns_the_task_env_under_episodes():
+    env = vtjax.make("tactile_reach")
+    assert isinstance(env, Episodes) and isinstance(env.unwrapped, vtjax.Env)
+    assert env.horizon == 500 and env.sensors == ("proprio",) and env.name == "tactile_reach"
+    again = env.with_dr("visual")
+    assert isinstance(again, Episodes) and again.dr == ("visual",)

@@ -1,0 +1,99 @@
+"""Episode bookkeeping over a task env: running totals, the auto-reset and the finished
+episode's totals, as a wrapper (the task env keeps physics, reward and observations).
+
+    core = TactileReach(...)          # reset / step: one episode, `done` at the horizon
+    env = Episodes(core)              # what `vtjax.make` returns
+    state = env.step(state, action)   # a fresh episode where one ended, its totals in episode_*
+
+A wrapper forwards every other attribute (`sensors`, `horizon`, `render`, `mj_model`, ...) to
+the env it wraps; `unwrapped` is the task env.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from vtjax.envs.base import State
+
+# Running total of the ongoing episode -> the name of its finished-episode copy (episode_<name>).
+TOTALS = {"return": "return", "success_any": "success", "contacts": "contacts"}
+
+
+class Wrapper:
+    """An env around `env`: reset/step pass through, other attributes come from `env`."""
+
+    def __init__(self, env):
+        self.env = env
+
+    def __getattr__(self, name: str):
+        if name == "env":  # not set yet (copy, unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    @property
+    def unwrapped(self):
+        """The task env under every wrapper."""
+        return self.env.unwrapped
+
+    def reset(self, key: jax.Array) -> State:
+        return self.env.reset(key)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        return self.env.step(state, action)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.env!r})"
+
+
+class Episodes(Wrapper):
+    """Running totals, the auto-reset and the finished episode's totals.
+
+    metrics gains: return / success_any / contacts (the ongoing episode: summed reward, any
+    success step, steps with tactile contact), episode_return / episode_success /
+    episode_contacts (the last finished episode) and episodes (how many finished). info gains
+    final_obs / final_contact: after a reset, the finished episode's last observation and
+    contact flag (elsewhere they equal obs and info["contact"]).
+    """
+
+    def reset(self, key: jax.Array) -> State:
+        s = self.env.reset(key)
+        zero = jnp.zeros((), jnp.float32)
+        metrics = {**s.metrics, **{k: zero for k in TOTALS}, **{f"episode_{k}": zero for k in TOTALS.values()},
+                   "episodes": zero}
+        return s.replace(metrics=metrics, info=dict(s.info, final_obs=s.obs, final_contact=s.info["contact"]))
+
+    def advance(self, state: State, action: jax.Array) -> State:
+        """One control step without the auto-reset: where `done` is set, the state is the episode's last."""
+        s = self.env.step(state, action)
+        met = s.metrics
+        metrics = dict(met, **{"return": met["return"] + s.reward,
+                               "success_any": jnp.maximum(met["success_any"], met["success"]),
+                               "contacts": met["contacts"] + s.info["contact"].astype(jnp.float32)})
+        return s.replace(metrics=metrics, info=dict(s.info, final_obs=s.obs, final_contact=s.info["contact"]))
+
+    def auto_reset(self, state: State) -> State:
+        """Where `state.done`: a fresh episode from the state's key, the finished one's totals
+        in `episode_*` and its last observation in `info["final_obs"]`. Elsewhere: unchanged."""
+        done = state.done
+        fresh = self.env.reset(state.info["key"])
+        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), a, b)
+        met = dict(state.metrics)
+        for ongoing, name in TOTALS.items():
+            met[f"episode_{name}"] = jnp.where(done, met[ongoing], met[f"episode_{name}"])
+            met[ongoing] = jnp.where(done, 0.0, met[ongoing])
+        met["episodes"] = met["episodes"] + done.astype(jnp.float32)
+        info = pick(fresh.info, {k: state.info[k] for k in fresh.info})
+        info.update(final_obs=state.obs, final_contact=state.info["contact"])
+        return state.replace(data=pick(fresh.data, state.data), obs=pick(fresh.obs, state.obs), metrics=met,
+                             info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """`advance`, then `auto_reset`."""
+        return self.auto_reset(self.advance(state, action))
+
+    def batch_step(self, states: State, actions: jax.Array) -> State:
+        """`jax.vmap(env.step)` over a batch, but the reset branch (and its rendering) only runs
+        on steps where some environment is done: equal results, less work per step."""
+        stepped = jax.vmap(self.advance)(states, actions)
+        return jax.lax.cond(jnp.any(stepped.done), jax.vmap(self.auto_reset), lambda s: s, stepped)
