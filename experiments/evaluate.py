@@ -43,6 +43,7 @@ from vtjax import checkpoint as ckpt
 from vtjax import train
 
 from vtjax.cli import Parser, UsageError, count, enable_compilation_cache, write_atomic, write_json
+from vtjax.loop import evaluation_record
 from vtjax.runfolders import EVALUATION_FILE, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, VIDEO_DIR, seed_dir
 
 PROG = "evaluate.py"
@@ -150,14 +151,6 @@ def load_run(run_dir: pathlib.Path) -> LoadedRun:
 
 # ---------------------------------------------------------------------- evaluation
 
-def _summary(result: dict) -> dict:
-    ret = np.asarray(result["return"], np.float64)
-    return {"episodes": int(ret.size), "return_mean": float(ret.mean()), "return_std": float(ret.std()),
-            "success_rate": float(np.mean(np.asarray(result["success"], np.float64))),
-            "contacts_mean": float(np.mean(np.asarray(result["contacts"], np.float64))),
-            "per_episode": {k: np.asarray(v, np.float64).tolist() for k, v in result.items()}}
-
-
 class Evaluator:
     """Jit-compiled `vtjax.train.evaluate` per (protocol, episodes), shared by all seeds."""
 
@@ -191,12 +184,12 @@ def evaluate_run(loaded: LoadedRun, protocols, episodes: int, best_episodes: int
     per_seed = {}
     for s, agent in sorted(loaded.agents.items()):
         t0 = time.perf_counter()
-        per_seed[s] = {"step": loaded.steps[s], **_summary(ev("same", agent, jax.random.fold_in(base, 0), episodes))}
+        per_seed[s] = {"step": loaded.steps[s], **evaluation_record(ev("same", agent, jax.random.fold_in(base, 0), episodes))}
         _log(f"seed {s} (step {loaded.steps[s]}): {episodes} episodes, return {per_seed[s]['return_mean']:.2f} ± "
              f"{per_seed[s]['return_std']:.2f} ({time.perf_counter() - t0:.1f} s)")
     best = max(per_seed, key=lambda s: (per_seed[s]["return_mean"], -s))
     pooled = {k: [x for s in per_seed.values() for x in s["per_episode"][k]] for k in ("return", "success", "contacts")}
-    training = {"seeds": sorted(per_seed), "episodes_per_seed": episodes, **_summary(pooled),
+    training = {"seeds": sorted(per_seed), "episodes_per_seed": episodes, **evaluation_record(pooled),
                 "seed_means_std": float(np.std([s["return_mean"] for s in per_seed.values()]))}
     training.pop("per_episode")
     out_protocols = {}
@@ -204,7 +197,7 @@ def evaluate_run(loaded: LoadedRun, protocols, episodes: int, best_episodes: int
         t0 = time.perf_counter()
         result = ev(p, loaded.agents[best], protocol_key(base, p), best_episodes)
         out_protocols[p] = {"label": PROTOCOL_LABELS[p], "dr": PROTOCOL_DR[p], "seed": best,
-                            "step": loaded.steps[best], **_summary(result)}
+                            "step": loaded.steps[best], **evaluation_record(result)}
         _log(f"best seed {best}, {PROTOCOL_LABELS[p]}: {best_episodes} episodes, return "
              f"{out_protocols[p]['return_mean']:.2f} ± {out_protocols[p]['return_std']:.2f} "
              f"({time.perf_counter() - t0:.1f} s)")

@@ -1,14 +1,15 @@
 """Quickstart: vtjax's public API end to end, in a few minutes on a laptop CPU.
 
-    python experiments/quickstart.py                 # PNGs into a temporary folder
+    python experiments/quickstart.py                 # PNGs and a run folder in a temporary folder
     python experiments/quickstart.py --out /tmp/qs --steps 3000
 
 1. Make TactileReach with camera, tactile and proprio observations, reset and step it.
 2. Render a camera frame and, after the scripted policy has pressed the palm onto the target
    feature, the tactile imprint; save both as PNGs.
 3. Train MP-DrQv2 with the tactile gate for a few thousand agent steps on a tiny config
-   (24 px images, 25-step episodes, 2 envs, small networks) with `vtjax.train.make_train`.
-4. Evaluate the trained agent with the deterministic policy and print the results.
+   (24 px images, 25-step episodes, 2 envs, small networks) with `vtjax.loop.run`, the run
+   loop of run.py, into a run folder (<out>/run).
+4. Load its checkpoint, evaluate it with the deterministic policy and print the results.
 
 The returns of such a short run mean nothing: this shows the calls, not the learning. Most of
 the time is compilation (cached in ~/.cache/vtjax/jax for the next run).
@@ -28,11 +29,13 @@ import jax
 import numpy as np
 from PIL import Image
 
+from vtjax import checkpoint as ckpt
+from vtjax import loop
 from vtjax.agents import make_config
-from vtjax.envs.scripted import scripted_policy
-from vtjax.train import TrainConfig, chunks_needed, make_train
-
 from vtjax.cli import enable_compilation_cache
+from vtjax.envs.scripted import scripted_policy
+from vtjax.runfolders import seed_dir
+from vtjax.train import TrainConfig, chunks_needed
 
 
 def save_png(path: pathlib.Path, image: np.ndarray, scale: int = 4) -> None:
@@ -50,6 +53,8 @@ def main(argv=None) -> int:
     if args.steps <= 0:
         p.error(f"--steps must be a positive integer, got {args.steps}")
     out = args.out or pathlib.Path(tempfile.mkdtemp(prefix="vtjax-quickstart-"))
+    if (out / "run").exists():
+        p.error(f"{out / 'run'} exists already (a run folder from an earlier quickstart): pass another --out")
     out.mkdir(parents=True, exist_ok=True)
     enable_compilation_cache()
     t0 = time.perf_counter()
@@ -88,28 +93,29 @@ def main(argv=None) -> int:
     save_png(out / "tactile_imprint.png", (rgb * 255).astype(np.uint8))
     save_png(out / "agentview_at_contact.png", state.obs["camera"])
 
-    # 3. Training: collection, replay and DrQ-v2 updates in one compiled chunk.
+    # 3. Training: the library's run loop over a run folder, as run.py uses it: compiled chunks
+    # of collection, replay and DrQ-v2 updates, then evaluations, metrics rows and a checkpoint.
     agent = make_config("mp_drqv2_tac_gate", num_train_steps=args.steps, num_seed_frames=500, batch_size=32,
                         hidden_dim=64, replay_capacity=5000)
     cfg = TrainConfig(task="tactile_reach", sensors=("camera", "tactile", "proprio"), agent=agent, num_envs=2,
-                      horizon=25, image_size=24, chunk_steps=250, eval_episodes=4)
-    trainer = make_train(cfg)
-    ts = trainer.init(jax.random.key(1))
-    print(f"3. training {cfg.agent.variant} for {cfg.steps} agent steps ({chunks_needed(cfg)} chunks of "
-          f"{cfg.chunk_steps * cfg.num_envs} steps; the first includes compilation)")
-    for _ in range(chunks_needed(cfg)):
-        t = time.perf_counter()
-        ts, summary = trainer.train_chunk(ts)
-        summary = jax.device_get(summary)
-        print(f"   step {int(ts.step)}: {int(summary['updates'])} updates, {int(summary['train_episodes'])} episodes, "
-              f"mean episode return {float(summary['train_episode_return']):.2f}, critic loss "
-              f"{float(summary['critic_loss']):.4f} ({time.perf_counter() - t:.1f} s)")
+                      horizon=25, image_size=24, chunk_steps=250, eval_every=1000, eval_episodes=4)
+    run_dir = out / "run"
+    print(f"3. training {cfg.agent.variant} for {cfg.steps} agent steps in {chunks_needed(cfg)} chunks of "
+          f"{cfg.chunk_steps * cfg.num_envs} steps into {run_dir} (the first chunk includes compilation)")
+    loop.run(cfg, run_dir, opts=loop.RunOptions(checkpoint_every=cfg.steps, keep=1, command=["quickstart.py"]))
+    num = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731  (None: no episode or update yet)
+    for row in loop.Metrics(seed_dir(run_dir, cfg.seed)).rows():
+        print(f"   step {row['step']}: {row['updates']:.0f} updates, mean training episode return "
+              f"{num(row['train_episode_return'], '.2f')}, critic loss {num(row['critic_loss'], '.4f')} "
+              f"({row['chunk_s']:.1f} s)")
 
-    # 4. Evaluation: eval_episodes episodes in parallel with the mean action.
-    result = jax.device_get(trainer.evaluate(ts.agent, jax.random.key(2)))
+    # 4. Evaluation: the run's checkpoint, eval_episodes episodes in parallel with the mean action.
+    loaded = ckpt.load_agent(run_dir)
+    result = jax.device_get(loaded.trainer.evaluate(loaded.agent, jax.random.key(2)))
     ret = np.asarray(result["return"])
-    print(f"4. evaluation over {ret.size} episodes: return {ret.mean():.2f} ± {ret.std():.2f}, success rate "
-          f"{np.mean(result['success']):.2f}, tactile contact steps per episode {np.mean(result['contacts']):.1f}")
+    print(f"4. evaluation at step {loaded.step} over {ret.size} episodes: return {ret.mean():.2f} ± {ret.std():.2f}, "
+          f"success rate {np.mean(result['success']):.2f}, tactile contact steps per episode "
+          f"{np.mean(result['contacts']):.1f}")
     print(f"done in {time.perf_counter() - t0:.0f} s; images in {out}")
     return 0
 

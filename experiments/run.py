@@ -25,40 +25,27 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
-import importlib.metadata
 import json
 import logging
-import os
 import pathlib
-import platform
 import shlex
-import shutil
 import signal
-import subprocess
 import sys
-import time
 import unicodedata
 
 import vtjax  # sets CPU XLA flags before jax starts
-import jax
-import numpy as np
 
 from vtjax import checkpoint as ckpt
 from vtjax import loop
-from vtjax.agents.config import SENSORS, TRAIN_DR, VARIANTS, AgentConfig
-from vtjax.train import INT32_MAX, MULTI_SEED_LAYOUTS, TrainConfig, check_config, make_multi_seed, make_train
+from vtjax.agents.config import SENSORS, TRAIN_DR, VARIANTS
+from vtjax.train import INT32_MAX, MULTI_SEED_LAYOUTS, TrainConfig, check_config
 
 from vtjax.cli import (AGENT_TYPES, TRAIN_SETTABLE, TRAIN_TYPES, Parser, UsageError, count,
-                       enable_compilation_cache, parse_set, write_json)
-from vtjax.runfolders import EVAL_FILE, VIDEO_DIR, seed_dir
-from vtjax._checks import is_int
-
-ROOT = pathlib.Path(__file__).resolve().parent.parent
+                       enable_compilation_cache, parse_set)
+from vtjax.runfolders import VIDEO_DIR
 
 PROG = "run.py"
 DR_CHOICES = tuple("none" if d is None else d for d in TRAIN_DR)
-PACKAGES = ("vtjax", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "mujoco", "mujoco-mjx", "numpy", "tqdm",
-            "tensorboardX")
 SCRIPT = pathlib.Path(__file__).resolve()
 # Exit statuses (also in --help): interrupted runs exit with 128 + the signal's number.
 EXIT_OK, EXIT_USAGE, EXIT_NONFINITE = 0, 2, 3
@@ -75,7 +62,6 @@ PRESETS: dict[str, dict] = {
     },
 }
 _DEFAULT = TrainConfig()
-_RESUMABLE = ("num_train_steps",)  # config fields a resume may change
 
 
 _positive_int, _non_negative_int = count(1), count(0)
@@ -296,33 +282,6 @@ def resolve_config(args, base: dict | None = None) -> TrainConfig:
     return cfg
 
 
-# ---------------------------------------------------------------------- run folder files
-
-def _versions() -> dict:
-    out = {"python": platform.python_version()}
-    for name in PACKAGES:
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            out[name] = None
-    return out
-
-
-def _git() -> dict | None:
-    try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, timeout=5)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                               capture_output=True, text=True, timeout=5)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    if rev.returncode:
-        return None
-    return {"commit": rev.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
-
-
-# ---------------------------------------------------------------------- training
-
-
 # ---------------------------------------------------------------------- main
 
 def _default_out(cfg: TrainConfig) -> pathlib.Path:
@@ -332,124 +291,13 @@ def _default_out(cfg: TrainConfig) -> pathlib.Path:
     return pathlib.Path("runs") / f"{cfg.task}-{cfg.agent.variant}{tag}-{stamp}"
 
 
-def _config_record(cfg: TrainConfig, seeds, opts: loop.RunOptions, preset: str | None, tb: str) -> dict:
-    return {
-        "config": ckpt.config_to_dict(cfg),
-        "seeds": list(seeds),
-        "preset": preset,
-        "checkpoint_every": opts.checkpoint_every,
-        "keep_checkpoints": opts.keep,
-        "videos": opts.videos,
-        "seed_layout": opts.seed_layout,
-        "protocol_episodes": opts.protocol_episodes,
-        "tensorboard": tb,
-        "versions": _versions(),
-        "git": _git(),
-        "host": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                 "devices": [str(d) for d in jax.devices()]},
-        "command": opts.command,
-        "created": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "resumed": [],
-    }
-
-
-
-
-def _check_record(record: dict, out: pathlib.Path) -> None:
-    """UsageError unless the saved record's own fields (besides "config") are usable."""
-    where = f"--resume: {out / ckpt.CONFIG_FILE}"
-    seeds = record.get("seeds")
-    if seeds is not None and (not isinstance(seeds, list) or not seeds
-                              or not all(is_int(s, 0, INT32_MAX) for s in seeds) or len(set(seeds)) != len(seeds)):
-        raise UsageError(f"{where}: \"seeds\" must be a list of distinct non-negative integers, got {seeds!r}")
-    for key, low, what in (("checkpoint_every", 0, "non-negative"), ("keep_checkpoints", 1, "positive"),
-                           ("videos", 0, "non-negative"), ("protocol_episodes", 0, "non-negative")):
-        value = record.get(key)
-        if value is not None and not is_int(value, low, INT32_MAX):
-            raise UsageError(f"{where}: \"{key}\" must be a {what} integer, got {value!r}")
-    layout = record.get("seed_layout")
-    if layout is not None and layout not in MULTI_SEED_LAYOUTS:
-        raise UsageError(f"{where}: \"seed_layout\" must be one of {', '.join(MULTI_SEED_LAYOUTS)}, got {layout!r}")
-    if not isinstance(record.get("resumed", []), list):
-        raise UsageError(f"{where}: \"resumed\" must be a list, got {record['resumed']!r}")
-    if "agent" in record["config"] and not isinstance(record["config"]["agent"], dict):
-        raise UsageError(f"{where}: \"config\".\"agent\" must be an object, got {record['config']['agent']!r}")
-
-
 def _prepare_resume(args, out: pathlib.Path):
     """(cfg, seeds, saved record) of the run in `out`; UsageError if it cannot be resumed as asked.
-
-    Reads only: config.json files and each checkpoint's metadata (a cheap integrity check),
-    before anything is built or written."""
-    try:
-        record = ckpt.read_run_config(out)
-    except ckpt.CheckpointError as e:
-        raise UsageError(f"--resume: {e}") from None
-    _check_record(record, out)
-    saved = record["config"]
-    try:
-        saved_cfg = ckpt.config_from_dict(saved)
-    except (ValueError, TypeError) as e:
-        raise UsageError(f"--resume: {out / ckpt.CONFIG_FILE}: {e}") from None
-    cfg = resolve_config(args, base=saved)
-    changed = []
-    for f in dataclasses.fields(TrainConfig):
-        if f.name == "agent":
-            continue
-        if getattr(cfg, f.name) != getattr(saved_cfg, f.name):
-            changed.append(f"{f.name}: {getattr(saved_cfg, f.name)!r} -> {getattr(cfg, f.name)!r}")
-    for f in dataclasses.fields(AgentConfig):
-        if f.name not in _RESUMABLE and getattr(cfg.agent, f.name) != getattr(saved_cfg.agent, f.name):
-            changed.append(f"{f.name}: {getattr(saved_cfg.agent, f.name)!r} -> {getattr(cfg.agent, f.name)!r}")
-    seeds = tuple(record.get("seeds") or (saved_cfg.seed,))
-    if saved_cfg.seed != seeds[0]:
-        raise UsageError(f"--resume: {out / ckpt.CONFIG_FILE} is inconsistent: its config's seed is {saved_cfg.seed}, "
-                         f"its seeds {list(seeds)} (the config's seed is the first)")
-    if args.seeds is not None and tuple(args.seeds) != seeds:
-        changed.append(f"seeds: {list(seeds)} -> {list(args.seeds)}")
-    if changed:
-        raise UsageError(f"--resume continues {out} with its saved config; only --steps may change, but these "
-                         f"differ: {'; '.join(changed)}")
-    dirs = [seed_dir(out, s) for s in seeds]
-    any_ckpt = False
-    fresh = (f"the run stopped before its first checkpoint, so there is nothing to resume: start it again with "
-             f"another --out (or delete {out})")
-    for d in dirs:
-        if not (d / ckpt.CHECKPOINT_DIR).is_dir():
-            if len(dirs) == 1:
-                raise UsageError(f"--resume: no checkpoint in {d / ckpt.CHECKPOINT_DIR}; {fresh}")
-            continue
-        try:
-            with ckpt.Checkpoints(d / ckpt.CHECKPOINT_DIR, create=False) as c:
-                if c.latest_step() is None:
-                    if len(dirs) == 1:
-                        raise UsageError(f"--resume: no complete checkpoint in {c.directory}; {fresh}")
-                    continue
-                meta = c.check()
-                seed = seeds[dirs.index(d)]
-                if meta.get("seed", seed) != seed:
-                    raise UsageError(f"--resume: the checkpoint in {c.directory} is of seed {meta.get('seed')!r}, "
-                                     f"the folder's seed is {seed}")
-                any_ckpt = True
-        except ckpt.CheckpointError as e:
-            raise UsageError(f"--resume: {e}") from None
-    if not any_ckpt:
-        raise UsageError(f"--resume: no checkpoint in any seed folder of {out}; {fresh}")
+    Reads only config.json and each checkpoint's metadata, before anything is built or written."""
+    record = loop.read_resume_record(out)
+    cfg = resolve_config(args, base=record["config"])
+    seeds = loop.check_resume(out, record, cfg, args.seeds)
     return cfg, seeds, record
-
-
-def _check_out(out: pathlib.Path) -> None:
-    """UsageError unless `out` can become a new run folder (absent or an empty folder, under a
-    writable folder)."""
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise UsageError(f"run folder {out} already exists; pass --resume to continue it, or another --out")
-    parent = out.absolute()
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise UsageError(f"--out {out}: {parent} is a file, not a folder")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise UsageError(f"--out {out}: cannot create folders in {parent} (permission denied)")
 
 
 def _resume_command(out: pathlib.Path) -> str:
@@ -476,7 +324,7 @@ def _run(argv, stop: loop.StopFlag | None = None) -> int:
         seeds = args.seeds if args.seeds is not None else (cfg.seed,)
         cfg = dataclasses.replace(cfg, seed=seeds[0])
         out = args.out if args.out is not None else _default_out(cfg)
-        _check_out(out)
+        loop.check_new_folder(out)
         record = None
     saved = record or {}
 
@@ -485,102 +333,10 @@ def _run(argv, stop: loop.StopFlag | None = None) -> int:
 
     command = [PROG, *(sys.argv[1:] if argv is None else list(argv))]
     opts = loop.RunOptions(checkpoint_every=given("checkpoint_every", cfg.eval_every),
-                           keep=given("keep_checkpoints", 3), command=command, videos=given("videos", 1), seed_layout=given("seed_layout", "chunks"),
+                           keep=given("keep_checkpoints", 3), command=command, videos=given("videos", 1),
+                           seed_layout=given("seed_layout", "chunks"),
                            protocol_episodes=given("protocol_episodes", 0))
-    if opts.videos > cfg.eval_episodes:
-        raise UsageError(f"--videos {opts.videos}: at most --eval-episodes ({cfg.eval_episodes}) episodes of the "
-                         "final evaluation can be recorded")
-
-    t0 = time.perf_counter()
-    try:
-        trainer = make_train(cfg)
-        template = jax.eval_shape(trainer.init, jax.random.key(cfg.seed))
-    except ValueError as e:
-        raise UsageError(str(e)) from None
-    build_s = time.perf_counter() - t0
-    mem = loop.check_memory(template, cfg)
-    disk = shutil.disk_usage(next(p for p in [out.absolute(), *out.absolute().parents] if p.exists())).free
-    if disk < (opts.keep + 1) * mem["state"]:
-        loop.log(f"warning: {loop.gb(disk)} free on the disk of {out}, but each checkpoint writes up to "
-                 f"{loop.gb(mem['state'])} and {opts.keep} are kept (plus one being written)")
-    if stop.signum is not None:
-        raise loop.Stopped(stop.signum, None, None)
-
-    # Everything is validated: files are written from here on, each run folder's only once its
-    # state is ready (a resume whose checkpoint turns out unreadable leaves the folder as it was).
-    tb = loop.tb_status()
-    dirs = [seed_dir(out, s) for s in seeds]
-    now = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
-    preset = args.preset or "paper"
-
-    def updated(rec: dict) -> dict:
-        rec["config"].setdefault("agent", {})["num_train_steps"] = cfg.steps
-        rec["checkpoint_every"] = opts.checkpoint_every
-        rec["keep_checkpoints"] = opts.keep
-        rec["videos"] = opts.videos
-        rec["seed_layout"] = opts.seed_layout
-        rec["protocol_episodes"] = opts.protocol_episodes
-        rec.setdefault("resumed", []).append({"command": opts.command, "time": now, "versions": _versions()})
-        return rec
-
-    top_written = False
-
-    def write_top():
-        nonlocal top_written
-        if not top_written:
-            out.mkdir(parents=True, exist_ok=True)
-            rec = _config_record(cfg, seeds, opts, preset, tb) if record is None else updated(record)
-            write_json(out / ckpt.CONFIG_FILE, rec)
-            top_written = True
-            avail = f"{loop.gb(mem['available'])} available" if mem["available"] is not None else mem["source"]
-            loop.log(f"run folder {out} ({cfg.task}, {cfg.agent.variant}, sensors {','.join(cfg.sensors)}, "
-                     f"{cfg.steps} steps, seeds {list(seeds)}); trainer built in {build_s:.1f} s; train state "
-                     f"{loop.gb(mem['state'])} ({avail}); TensorBoard: {tb}")
-
-    # Seeds that start from one step train together, in one program; a resume whose seed folders
-    # stopped at different steps trains each such group in turn.
-    folder_of = dict(zip(seeds, dirs))
-    finals, groups, resumed = {}, {}, {}  # groups: start step -> seeds
-    for seed, run_dir in folder_of.items():
-        saved = loop.checkpoint_steps(run_dir) if record is not None else []
-        if saved and (done := loop.finished(run_dir, cfg.steps)) is not None:
-            loop.log(f"{run_dir} already reached step {done['step']}; skipped")
-            finals[seed] = done
-            continue
-        resumed[seed] = bool(saved)
-        groups.setdefault(saved[-1] if saved else 0, []).append(seed)
-
-    def on_start(seed):
-        write_top()
-        folder_of[seed].mkdir(exist_ok=True)
-
-    try:
-        for i, group in enumerate(groups.values()):
-            if stop.signum is not None:
-                raise loop.Stopped(stop.signum, None, None)
-            position = f"[{i + 1}/{len(groups)}] " if len(groups) > 1 else ""
-            multi = make_multi_seed(trainer, len(group), opts.seed_layout) if len(group) > 1 else None
-            try:
-                finals.update(loop.train_run(trainer, cfg, {s: folder_of[s] for s in group}, opts,
-                                             resume={s: resumed[s] for s in group}, multi=multi,
-                                             position=position, on_start=on_start, template=template, stop=stop))
-            except ckpt.CheckpointError as e:
-                raise UsageError(f"--resume: {e}") from None
-    except loop.Stopped as e:
-        e.out = out
-        e.written = top_written
-        raise
-    finals = {seed: finals[seed] for seed in seeds}  # in the seeds' order
-    returns = [f["return_mean"] for f in finals.values()]
-    write_json(out / EVAL_FILE, {
-        "step": max(f["step"] for f in finals.values()), "seeds": list(seeds),
-        "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
-        "success_rate": float(np.mean([f["success_rate"] for f in finals.values()])),
-        "per_seed": {str(s): {k: f[k] for k in ("return_mean", "return_std", "success_rate", "contacts_mean")}
-                     for s, f in finals.items()}})
-    for seed, f in finals.items():
-        loop.log(f"seed {seed}: final eval at step {f['step']}: return {f['return_mean']:.2f} ± "
-                 f"{f['return_std']:.2f}, success {f['success_rate']:.2f}")
+    loop.run(cfg, out, seeds, opts, record=record, preset=args.preset or "paper", stop=stop)
     return EXIT_OK
 
 

@@ -33,9 +33,8 @@ import subprocess
 import sys
 
 from vtjax.cli import Parser, UsageError, count, write_atomic
-from vtjax.checkpoint import CHECKPOINT_DIR, POLICY_FILE
-from vtjax.runfolders import (COLUMN_BY_KEY, COLUMNS, EVAL_FILE, EVALUATION_FILE, PAPER, PROTOCOL_FILE, PROTOCOL_LABELS,
-                              TASK_LABELS, Run, find_runs)
+from vtjax.runfolders import (CHECKPOINT_DIR, COLUMN_BY_KEY, COLUMNS, EVAL_FILE, EVALUATION_FILE, PAPER, POLICY_FILE,
+                              PROTOCOL_FILE, PROTOCOL_LABELS, TASK_LABELS, Run, find_runs)
 
 HERE = pathlib.Path(__file__).resolve().parent
 

@@ -20,12 +20,17 @@ import collections
 import concurrent.futures
 import csv
 import dataclasses
+import datetime
+import importlib.metadata
 import io
 import json
 import math
 import os
 import pathlib
+import platform
+import shutil
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -36,11 +41,13 @@ import numpy as np
 from tqdm import tqdm
 
 from vtjax import checkpoint as ckpt
+from vtjax._checks import is_int
 from vtjax.agents import drqv2
 from vtjax.agents import replay as replay_lib
 from vtjax.cli import UsageError, write_json
-from vtjax.runfolders import EVAL_FILE, METRICS_CSV, METRICS_JSONL, PROTOCOL_DR, PROTOCOL_FILE, VIDEO_DIR
-from vtjax.train import TrainConfig, episode_keys, evaluation, seed_slice, stack_seeds
+from vtjax.runfolders import EVAL_FILE, METRICS_CSV, METRICS_JSONL, PROTOCOL_DR, PROTOCOL_FILE, VIDEO_DIR, seed_dir
+from vtjax.train import (INT32_MAX, MULTI_SEED_LAYOUTS, TrainConfig, episode_keys, evaluation, make_multi_seed,
+                         make_train, seed_slice, stack_seeds)
 
 
 def log(message: str) -> None:
@@ -312,7 +319,7 @@ class Stopped(Exception):
     def __init__(self, signum: int, step: int | None, checkpoint: pathlib.Path | None):
         super().__init__(signal.Signals(signum).name)
         self.signum, self.step, self.checkpoint = signum, step, checkpoint
-        self.out: pathlib.Path | None = None  # the folder --resume takes, set by _run
+        self.out: pathlib.Path | None = None  # the run folder, set by `run`
 
 
 class NonFinite(Exception):
@@ -676,3 +683,251 @@ def check_memory(template, cfg: TrainConfig, device=None) -> dict:
         raise UsageError(f"the train state does not fit in memory: it needs {needed:,} bytes ({gb(needed)}), but "
                          f"{available:,} bytes ({gb(available)}) are available in {source}")
     return est
+
+
+# ---------------------------------------------------------------------- a run folder, new or resumed
+
+PACKAGES = ("vtjax", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "mujoco", "mujoco-mjx", "numpy", "tqdm",
+            "tensorboardX")
+RESUMABLE = ("num_train_steps",)  # config fields a resume may change
+SOURCE = pathlib.Path(__file__).resolve().parent.parent  # the checkout vtjax runs from, for its git commit
+
+
+def versions() -> dict:
+    """Python's and the packages' versions (None where not installed)."""
+    out = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def git_state() -> dict | None:
+    """{"commit", "dirty"} of the git checkout vtjax runs from; None outside one."""
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=SOURCE, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=SOURCE,
+                               capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if rev.returncode:
+        return None
+    return {"commit": rev.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
+
+
+def _now() -> str:
+    return datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+
+
+def _options_record(opts: RunOptions) -> dict:
+    return {"checkpoint_every": opts.checkpoint_every, "keep_checkpoints": opts.keep, "videos": opts.videos,
+            "seed_layout": opts.seed_layout, "protocol_episodes": opts.protocol_episodes}
+
+
+def new_record(cfg: TrainConfig, seeds, opts: RunOptions, preset: str | None, tb: str) -> dict:
+    """A new run's config.json: the config, seeds, options, versions, git commit, host, command."""
+    return {"config": ckpt.config_to_dict(cfg), "seeds": list(seeds), "preset": preset, **_options_record(opts),
+            "tensorboard": tb, "versions": versions(), "git": git_state(),
+            "host": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                     "devices": [str(d) for d in jax.devices()]},
+            "command": opts.command, "created": _now(), "resumed": []}
+
+
+def check_new_folder(out: pathlib.Path) -> None:
+    """UsageError unless `out` can become a new run folder (absent or an empty folder, under a
+    writable folder)."""
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise UsageError(f"run folder {out} already exists; pass --resume to continue it, or another --out")
+    parent = out.absolute()
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(f"--out {out}: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"--out {out}: cannot create folders in {parent} (permission denied)")
+
+
+def read_resume_record(out: pathlib.Path) -> dict:
+    """The config.json record of the run in `out`, its fields and config checked; UsageError if unusable."""
+    try:
+        record = ckpt.read_run_config(out)
+    except ckpt.CheckpointError as e:
+        raise UsageError(f"--resume: {e}") from None
+    where = f"--resume: {out / ckpt.CONFIG_FILE}"
+    seeds = record.get("seeds")
+    if seeds is not None and (not isinstance(seeds, list) or not seeds
+                              or not all(is_int(s, 0, INT32_MAX) for s in seeds) or len(set(seeds)) != len(seeds)):
+        raise UsageError(f"{where}: \"seeds\" must be a list of distinct non-negative integers, got {seeds!r}")
+    for key, low, what in (("checkpoint_every", 0, "non-negative"), ("keep_checkpoints", 1, "positive"),
+                           ("videos", 0, "non-negative"), ("protocol_episodes", 0, "non-negative")):
+        value = record.get(key)
+        if value is not None and not is_int(value, low, INT32_MAX):
+            raise UsageError(f"{where}: \"{key}\" must be a {what} integer, got {value!r}")
+    layout = record.get("seed_layout")
+    if layout is not None and layout not in MULTI_SEED_LAYOUTS:
+        raise UsageError(f"{where}: \"seed_layout\" must be one of {', '.join(MULTI_SEED_LAYOUTS)}, got {layout!r}")
+    if not isinstance(record.get("resumed", []), list):
+        raise UsageError(f"{where}: \"resumed\" must be a list, got {record['resumed']!r}")
+    if "agent" in record["config"] and not isinstance(record["config"]["agent"], dict):
+        raise UsageError(f"{where}: \"config\".\"agent\" must be an object, got {record['config']['agent']!r}")
+    _saved_config(out, record)
+    return record
+
+
+def _saved_config(out: pathlib.Path, record: dict) -> TrainConfig:
+    try:
+        return ckpt.config_from_dict(record["config"])
+    except (ValueError, TypeError) as e:
+        raise UsageError(f"--resume: {out / ckpt.CONFIG_FILE}: {e}") from None
+
+
+def check_resume(out: pathlib.Path, record: dict, cfg: TrainConfig, seeds=None) -> tuple[int, ...]:
+    """The seeds of the run in `out` (its `record`), after checking that `cfg` (and `seeds`, if
+    given) continue it: only agent.num_train_steps may differ from the saved config, and some
+    seed folder must hold a complete checkpoint of its own seed. UsageError otherwise. Reads
+    only config.json and each checkpoint's metadata."""
+    saved_cfg = _saved_config(out, record)
+    changed = [f"{f.name}: {getattr(saved_cfg, f.name)!r} -> {getattr(cfg, f.name)!r}"
+               for f in dataclasses.fields(TrainConfig)
+               if f.name != "agent" and getattr(cfg, f.name) != getattr(saved_cfg, f.name)]
+    changed += [f"{f.name}: {getattr(saved_cfg.agent, f.name)!r} -> {getattr(cfg.agent, f.name)!r}"
+                for f in dataclasses.fields(type(cfg.agent))
+                if f.name not in RESUMABLE and getattr(cfg.agent, f.name) != getattr(saved_cfg.agent, f.name)]
+    saved_seeds = tuple(record.get("seeds") or (saved_cfg.seed,))
+    if saved_cfg.seed != saved_seeds[0]:
+        raise UsageError(f"--resume: {out / ckpt.CONFIG_FILE} is inconsistent: its config's seed is {saved_cfg.seed}, "
+                         f"its seeds {list(saved_seeds)} (the config's seed is the first)")
+    if seeds is not None and tuple(seeds) != saved_seeds:
+        changed.append(f"seeds: {list(saved_seeds)} -> {list(seeds)}")
+    if changed:
+        raise UsageError(f"--resume continues {out} with its saved config; only --steps may change, but these "
+                         f"differ: {'; '.join(changed)}")
+    dirs = [seed_dir(out, s) for s in saved_seeds]
+    fresh = (f"the run stopped before its first checkpoint, so there is nothing to resume: start it again with "
+             f"another --out (or delete {out})")
+    any_ckpt = False
+    for seed, d in zip(saved_seeds, dirs):
+        if not (d / ckpt.CHECKPOINT_DIR).is_dir():
+            if len(dirs) == 1:
+                raise UsageError(f"--resume: no checkpoint in {d / ckpt.CHECKPOINT_DIR}; {fresh}")
+            continue
+        try:
+            with ckpt.Checkpoints(d / ckpt.CHECKPOINT_DIR, create=False) as c:
+                if c.latest_step() is None:
+                    if len(dirs) == 1:
+                        raise UsageError(f"--resume: no complete checkpoint in {c.directory}; {fresh}")
+                    continue
+                meta = c.check()
+                if meta.get("seed", seed) != seed:
+                    raise UsageError(f"--resume: the checkpoint in {c.directory} is of seed {meta.get('seed')!r}, "
+                                     f"the folder's seed is {seed}")
+                any_ckpt = True
+        except ckpt.CheckpointError as e:
+            raise UsageError(f"--resume: {e}") from None
+    if not any_ckpt:
+        raise UsageError(f"--resume: no checkpoint in any seed folder of {out}; {fresh}")
+    return saved_seeds
+
+
+def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None = None, record: dict | None = None,
+        preset: str | None = None, stop: StopFlag | None = None) -> dict:
+    """Trains `seeds` (default: cfg.seed alone) of `cfg` in the run folder `out`; returns
+    {seed: final evaluation (its eval.json)} and writes the folder's eval.json summary.
+
+    record None: a new run (`out` absent or empty, `check_new_folder`); the seeds train together
+    in one program (`make_multi_seed`, `opts.seed_layout`). record: the saved config.json of a
+    resume (`read_resume_record` + `check_resume`): seeds with a checkpoint continue from it,
+    seeds that reached cfg.steps are skipped, and seeds that stopped at different steps train
+    each such group in turn. A config that cannot be built, or a train state that cannot fit
+    the device, raises UsageError before anything is written; no run-folder file is written
+    until the first seed's state is ready. A signal (`stop`) raises Stopped after saving.
+    """
+    seeds = tuple(seeds) if seeds is not None else (cfg.seed,)
+    opts = opts or RunOptions(checkpoint_every=cfg.eval_every, keep=3, command=[])
+    stop = stop or StopFlag()
+    if opts.videos > cfg.eval_episodes:
+        raise UsageError(f"--videos {opts.videos}: at most --eval-episodes ({cfg.eval_episodes}) episodes of the "
+                         "final evaluation can be recorded")
+    t0 = time.perf_counter()
+    try:
+        trainer = make_train(cfg)
+        template = jax.eval_shape(trainer.init, jax.random.key(cfg.seed))
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    build_s = time.perf_counter() - t0
+    mem = check_memory(template, cfg)
+    disk = shutil.disk_usage(next(p for p in [out.absolute(), *out.absolute().parents] if p.exists())).free
+    if disk < (opts.keep + 1) * mem["state"]:
+        log(f"warning: {gb(disk)} free on the disk of {out}, but each checkpoint writes up to "
+            f"{gb(mem['state'])} and {opts.keep} are kept (plus one being written)")
+    if stop.signum is not None:
+        raise Stopped(stop.signum, None, None)
+
+    # Everything is validated: files are written from here on, each run folder's only once its
+    # state is ready (a resume whose checkpoint turns out unreadable leaves the folder as it was).
+    tb = tb_status()
+    now = _now()
+    top_written = False
+
+    def write_top():
+        nonlocal top_written
+        if top_written:
+            return
+        out.mkdir(parents=True, exist_ok=True)
+        if record is None:
+            rec = new_record(cfg, seeds, opts, preset, tb)
+        else:
+            rec = {**record, **_options_record(opts)}
+            rec["config"].setdefault("agent", {})["num_train_steps"] = cfg.steps
+            rec["resumed"] = [*rec.get("resumed", []), {"command": opts.command, "time": now, "versions": versions()}]
+        write_json(out / ckpt.CONFIG_FILE, rec)
+        top_written = True
+        avail = f"{gb(mem['available'])} available" if mem["available"] is not None else mem["source"]
+        log(f"run folder {out} ({cfg.task}, {cfg.agent.variant}, sensors {','.join(cfg.sensors)}, {cfg.steps} steps, "
+            f"seeds {list(seeds)}); trainer built in {build_s:.1f} s; train state {gb(mem['state'])} ({avail}); "
+            f"TensorBoard: {tb}")
+
+    folder_of = {s: seed_dir(out, s) for s in seeds}
+    finals, groups, resumed = {}, {}, {}  # groups: start step -> seeds
+    for seed, run_dir in folder_of.items():
+        saved = checkpoint_steps(run_dir) if record is not None else []
+        if saved and (done := finished(run_dir, cfg.steps)) is not None:
+            log(f"{run_dir} already reached step {done['step']}; skipped")
+            finals[seed] = done
+            continue
+        resumed[seed] = bool(saved)
+        groups.setdefault(saved[-1] if saved else 0, []).append(seed)
+
+    def on_start(seed):
+        write_top()
+        folder_of[seed].mkdir(exist_ok=True)
+
+    try:
+        for i, group in enumerate(groups.values()):
+            if stop.signum is not None:
+                raise Stopped(stop.signum, None, None)
+            position = f"[{i + 1}/{len(groups)}] " if len(groups) > 1 else ""
+            multi = make_multi_seed(trainer, len(group), opts.seed_layout) if len(group) > 1 else None
+            try:
+                finals.update(train_run(trainer, cfg, {s: folder_of[s] for s in group}, opts,
+                                        resume={s: resumed[s] for s in group}, multi=multi, position=position,
+                                        on_start=on_start, template=template, stop=stop))
+            except ckpt.CheckpointError as e:
+                raise UsageError(f"--resume: {e}") from None
+    except Stopped as e:
+        e.out, e.written = out, top_written
+        raise
+    finals = {seed: finals[seed] for seed in seeds}  # in the seeds' order
+    returns = [f["return_mean"] for f in finals.values()]
+    write_json(out / EVAL_FILE, {
+        "step": max(f["step"] for f in finals.values()), "seeds": list(seeds),
+        "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
+        "success_rate": float(np.mean([f["success_rate"] for f in finals.values()])),
+        "per_seed": {str(s): {k: f[k] for k in ("return_mean", "return_std", "success_rate", "contacts_mean")}
+                     for s, f in finals.items()}})
+    for seed, f in finals.items():
+        log(f"seed {seed}: final eval at step {f['step']}: return {f['return_mean']:.2f} ± {f['return_std']:.2f}, "
+            f"success {f['success_rate']:.2f}")
+    return finals

@@ -26,7 +26,9 @@ from hypothesis import strategies as st
 
 import vtjax
 from vtjax import checkpoint as ckpt
-from vtjax.agents.config import SENSORS, VARIANTS
+from vtjax import loop
+from vtjax.agents.config import SENSORS, VARIANTS, AgentConfig
+from vtjax.train import TrainConfig
 
 
 def _load_support():
@@ -48,8 +50,8 @@ FUZZ = settings(deadline=None, database=None, derandomize=True, print_blob=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                        HealthCheck.filter_too_much])
 TRIED: collections.Counter = collections.Counter()  # hostile inputs tried, per test (printed at the end)
-TRAIN_FIELDS = ckpt.field_types(run.TrainConfig)
-AGENT_FIELDS = ckpt.field_types(run.AgentConfig)
+TRAIN_FIELDS = ckpt.field_types(TrainConfig)
+AGENT_FIELDS = ckpt.field_types(AgentConfig)
 
 
 class Reached(Exception):
@@ -77,7 +79,7 @@ def assert_refused(argv, capsys, *watched: pathlib.Path, where: str) -> str:
 
 @pytest.fixture
 def guarded(monkeypatch):
-    monkeypatch.setattr(run, "make_train", _never_built)
+    monkeypatch.setattr(loop, "make_train", _never_built)
 
 
 # ---------------------------------------------------------------------- value strategies
@@ -386,7 +388,7 @@ def fake_runs(tmp_path_factory):
     tactile_reach run resumed intact to step 100 (what any harmless corruption must still give)."""
     root = tmp_path_factory.mktemp("fake_runs")
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(run, "make_train", support.fake_make_train)
+        mp.setattr(loop, "make_train", support.fake_make_train)
         for name, extra in (("reach", []), ("door", ["--task", "door"])):
             assert run.main([*BASE, *extra, "--out", str(root / name)]) == 0
         shutil.copytree(root / "reach", root / "reach_resumed")
@@ -396,8 +398,8 @@ def fake_runs(tmp_path_factory):
 
 @pytest.fixture
 def fake(monkeypatch):
-    monkeypatch.setattr(run, "make_train", support.fake_make_train)
-    monkeypatch.setattr(run, "make_multi_seed", support.fake_make_multi_seed)
+    monkeypatch.setattr(loop, "make_train", support.fake_make_train)
+    monkeypatch.setattr(loop, "make_multi_seed", support.fake_make_multi_seed)
 
 
 def _copy(src: pathlib.Path, tmp_path: pathlib.Path) -> pathlib.Path:

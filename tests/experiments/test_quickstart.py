@@ -24,7 +24,8 @@ def test_quickstart_renders_trains_and_evaluates(tmp_path):
     for name in PNGS:
         with Image.open(tmp_path / name) as img:
             assert img.width >= 24 and img.height >= 24, name
-    assert "3. training mp_drqv2_tac_gate for 500 agent steps (1 chunks of 500 steps" in out
-    assert "4. evaluation over 4 episodes" in out and "done in" in out
+    assert "3. training mp_drqv2_tac_gate for 500 agent steps in 1 chunks of 500 steps" in out
+    assert (tmp_path / "run" / "seed_0" / "eval.json").is_file() and "4. evaluation at step 500 over 4 episodes" in out
+    assert "done in" in out
     # The scripted policy reached the target: the imprint is not empty.
     assert "contact True" in out.split("2. rendering")[1]

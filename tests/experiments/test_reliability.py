@@ -78,8 +78,8 @@ def error_lines(err: str) -> list[str]:
 
 @pytest.fixture
 def fake(monkeypatch):
-    monkeypatch.setattr(run, "make_train", support.fake_make_train)
-    monkeypatch.setattr(run, "make_multi_seed", support.fake_make_multi_seed)
+    monkeypatch.setattr(loop, "make_train", support.fake_make_train)
+    monkeypatch.setattr(loop, "make_multi_seed", support.fake_make_multi_seed)
     support.FAULTS.clear()
     yield support.FAULTS
     support.FAULTS.clear()
@@ -131,7 +131,7 @@ def test_signal_before_training_writes_nothing(monkeypatch, capsys, tmp_path):
         os.kill(os.getpid(), signal.SIGTERM)
         return support.fake_make_train(cfg)
 
-    monkeypatch.setattr(run, "make_train", make_train)
+    monkeypatch.setattr(loop, "make_train", make_train)
     rc, err = call([*FAST, "--steps", "40", "--out", str(tmp_path / "r")], capsys)
     assert rc == 143 and "before training started; nothing was written" in err
     assert not (tmp_path / "r").exists()
@@ -302,17 +302,17 @@ def test_host_memory_comes_from_proc_meminfo():
 
 @pytest.fixture(scope="module")
 def real_trainer():
-    """The REAL config's trainer, built once; run.make_train returns it for that config."""
+    """The REAL config's trainer, built once; loop.make_train returns it for that config."""
     cfg = run.resolve_config(run.build_parser().parse_args(REAL))
-    trainer = run.make_train(cfg)
+    trainer = loop.make_train(cfg)
     return cfg, trainer
 
 
 @pytest.fixture
 def shared_trainer(real_trainer, monkeypatch):
     cfg, trainer = real_trainer
-    original = run.make_train
-    monkeypatch.setattr(run, "make_train", lambda c: trainer if c == cfg else original(c))
+    original = loop.make_train
+    monkeypatch.setattr(loop, "make_train", lambda c: trainer if c == cfg else original(c))
     return trainer
 
 
@@ -322,7 +322,7 @@ def reference(real_trainer, tmp_path_factory):
     cfg, trainer = real_trainer
     folder = tmp_path_factory.mktemp("reference") / "run"
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(run, "make_train", lambda c: trainer if c == cfg else pytest.fail("unexpected config"))
+        mp.setattr(loop, "make_train", lambda c: trainer if c == cfg else pytest.fail("unexpected config"))
         t0 = time.perf_counter()
         rc, err = call([*REAL, "--out", str(folder)])
     assert rc == 0, err
@@ -392,7 +392,7 @@ def test_nan_in_real_parameters_stops_the_run(reference, shared_trainer, monkeyp
 
     bad = trainer._replace(train_chunk=poisoned)
     cfg = trainer.config
-    monkeypatch.setattr(run, "make_train", lambda c: bad if c == cfg else pytest.fail("unexpected config"))
+    monkeypatch.setattr(loop, "make_train", lambda c: bad if c == cfg else pytest.fail("unexpected config"))
     out = tmp_path / "r"
     rc, err = call([*REAL, "--out", str(out)])
     assert rc == 3, err

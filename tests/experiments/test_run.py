@@ -471,7 +471,7 @@ FAST = ["--chunk-steps", "20", "--eval-every", "40", "--eval-episodes", "3", "--
 
 @pytest.fixture
 def fake(monkeypatch):
-    monkeypatch.setattr(run, "make_train", _fake_make_train)
+    monkeypatch.setattr(loop, "make_train", _fake_make_train)
 
 
 def test_evaluates_and_checkpoints_on_crossing_their_period_and_at_the_end(fake, capsys, tmp_path):
