@@ -391,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
         name = signal.Signals(e.signum).name
         if e.step is None:
             done = ("nothing was trained yet; resume with: " + _resume_command(e.out) if e.out is not None
-                    and getattr(e, "written", False) else "nothing was written")
+                    and e.written else "nothing was written")
             print(f"{PROG}: stopped by {name} before training started; {done}", file=sys.stderr)
         else:
             print(f"{PROG}: stopped by {name} at step {e.step}, checkpoint saved in {e.checkpoint}; resume with: "

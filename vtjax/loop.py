@@ -320,6 +320,7 @@ class Stopped(Exception):
         super().__init__(signal.Signals(signum).name)
         self.signum, self.step, self.checkpoint = signum, step, checkpoint
         self.out: pathlib.Path | None = None  # the run folder, set by `run`
+        self.written = False  # whether `run` had written the folder's config.json (a resume is possible)
 
 
 class NonFinite(Exception):
