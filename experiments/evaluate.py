@@ -42,7 +42,7 @@ import numpy as np
 from vtjax import checkpoint as ckpt
 from vtjax import train
 
-from vtjax.cli import Parser, UsageError, count, enable_compilation_cache, write_atomic, write_json
+from vtjax.cli import Parser, UsageError, count, enable_compilation_cache, script_main, write_atomic, write_json
 from vtjax.loop import evaluation_record
 from vtjax.runfolders import EVALUATION_FILE, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, VIDEO_DIR, seed_dir
 
@@ -298,10 +298,7 @@ def _check_args(args) -> tuple[list[str], str | None, pathlib.Path]:
 
 def _run(argv) -> int:
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as e:  # --help
-        return int(e.code or 0)
+    args = parser.parse_args(argv)
     protocols, video_protocol, out = _check_args(args)
     t0 = time.perf_counter()
     loaded = load_run(args.run_dir)
@@ -341,14 +338,7 @@ def _run(argv) -> int:
 def main(argv: list[str] | None = None) -> int:
     """The command line; returns the exit status (0 done, 2 bad input, 130 interrupted)."""
     enable_compilation_cache()
-    try:
-        return _run(argv)
-    except UsageError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; nothing written", file=sys.stderr)
-        return 130
+    return script_main(PROG, _run, argv, interrupted="interrupted; nothing written")
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ matplotlib.use("Agg")  # before pyplot: no display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from vtjax.cli import Parser, UsageError  # noqa: E402
+from vtjax.cli import Parser, UsageError, script_main  # noqa: E402
 from vtjax.runfolders import COLUMNS, PAPER, PROTOCOL_LABELS, PROTOCOLS, TASK_LABELS, Run, find_runs  # noqa: E402
 
 PROG = "plots.py"
@@ -165,10 +165,7 @@ def _save(fig, path: pathlib.Path, dpi: int) -> None:
 
 def _run(argv) -> int:
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as e:  # --help
-        return int(e.code or 0)
+    args = parser.parse_args(argv)
     if args.band not in BANDS:
         raise UsageError(f"unknown --band {args.band!r}; valid: {', '.join(BANDS)}")
     if args.dpi <= 0:
@@ -200,11 +197,7 @@ def _run(argv) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """The command line; returns the exit status (0 done, 2 bad input)."""
-    try:
-        return _run(argv)
-    except UsageError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
+    return script_main(PROG, _run, argv)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ import shlex
 import subprocess
 import sys
 
-from vtjax.cli import Parser, UsageError, count, write_atomic
+from vtjax.cli import Parser, UsageError, count, script_main, write_atomic
 from vtjax.runfolders import (CHECKPOINT_DIR, COLUMN_BY_KEY, COLUMNS, EVAL_FILE, EVALUATION_FILE, PAPER, POLICY_FILE,
                               PROTOCOL_FILE, PROTOCOL_LABELS, TASK_LABELS, Run, find_runs)
 
@@ -326,10 +326,7 @@ def _run(argv) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     extra = argv[argv.index("--") + 1:] if "--" in argv else []
     argv = argv[:argv.index("--")] if "--" in argv else argv
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as e:  # --help
-        return int(e.code or 0)
+    args = parser.parse_args(argv)
     args.run_args = extra
     if extra and not args.run:
         raise UsageError(f"unexpected arguments {extra}; run.py arguments (after --) need --run")
@@ -367,14 +364,7 @@ def _run(argv) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """The command line; returns the exit status (0 done, 1 a launched job failed, 2 bad input)."""
-    try:
-        return _run(argv)
-    except UsageError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=sys.stderr)
-        return 130
+    return script_main(PROG, _run, argv)
 
 
 if __name__ == "__main__":

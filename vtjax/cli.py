@@ -11,6 +11,8 @@ import argparse
 import json
 import os
 import pathlib
+import sys
+from collections.abc import Callable
 
 from vtjax.agents.config import AgentConfig
 from vtjax.checkpoint import coerce, field_types
@@ -30,6 +32,23 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message):
         raise UsageError(message)
+
+
+def script_main(prog: str, run: Callable[[list[str] | None], int], argv: list[str] | None = None,
+                interrupted: str = "interrupted") -> int:
+    """A script's exit status: run(argv)'s; --help's 0 (argparse's SystemExit); 2 after a
+    UsageError, printed as one ``<prog>: error: ...`` line; 130 after Ctrl-C, printed as
+    ``<prog>: <interrupted>``."""
+    try:
+        return run(argv)
+    except SystemExit as e:
+        return int(e.code or 0)
+    except UsageError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: {interrupted}", file=sys.stderr)
+        return 130
 
 
 def count(minimum: int):
