@@ -324,7 +324,6 @@ def _run(argv, stop: loop.StopFlag | None = None) -> int:
         seeds = args.seeds if args.seeds is not None else (cfg.seed,)
         cfg = dataclasses.replace(cfg, seed=seeds[0])
         out = args.out if args.out is not None else _default_out(cfg)
-        loop.check_new_folder(out)
         record = None
     saved = record or {}
 

@@ -837,7 +837,7 @@ def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None
     """Trains `seeds` (default: cfg.seed alone) of `cfg` in the run folder `out`; returns
     {seed: final evaluation (its eval.json)} and writes the folder's eval.json summary.
 
-    record None: a new run (`out` absent or empty, `check_new_folder`); the seeds train together
+    record None: a new run (`out` must be absent or empty: `check_new_folder`); the seeds train together
     in one program (`make_multi_seed`, `opts.seed_layout`). record: the saved config.json of a
     resume (`read_resume_record` + `check_resume`): seeds with a checkpoint continue from it,
     seeds that reached cfg.steps are skipped, and seeds that stopped at different steps train
@@ -845,6 +845,8 @@ def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None
     the device, raises UsageError before anything is written; no run-folder file is written
     until the first seed's state is ready. A signal (`stop`) raises Stopped after saving.
     """
+    if record is None:
+        check_new_folder(out)
     seeds = tuple(seeds) if seeds is not None else (cfg.seed,)
     opts = opts or RunOptions(checkpoint_every=cfg.eval_every, keep=3, command=[])
     stop = stop or StopFlag()

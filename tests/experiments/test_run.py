@@ -25,6 +25,8 @@ from vtjax import checkpoint as ckpt
 from vtjax import loop, runfolders
 from vtjax import videos
 from vtjax.agents.config import VARIANTS
+from vtjax.cli import UsageError
+from vtjax.train import TrainConfig
 
 from .conftest import TINY
 
@@ -587,3 +589,12 @@ def test_resumed_run_continues_the_same_trajectory(fake, capsys, tmp_path):
     keep = ("step", "critic_loss", "train_episode_return", "eval_return_mean")
     assert [{k: r[k] for k in keep} for r in _rows(tmp_path / "a" / "seed_0")[0]] == \
            [{k: r[k] for k in keep} for r in _rows(tmp_path / "b" / "seed_0")[0]]
+
+
+def test_the_library_run_refuses_a_folder_that_is_not_empty(tmp_path, monkeypatch):
+    """vtjax.loop.run itself (a notebook's call, no CLI in front) leaves an existing folder alone."""
+    monkeypatch.setattr(loop, "make_train", lambda cfg: pytest.fail("built a trainer for a folder in use"))
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(UsageError, match="already exists"):
+        loop.run(TrainConfig(), tmp_path)
+    assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
