@@ -409,7 +409,7 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
         best.append(jax.lax.switch(size_index, branches))
 
     if not best:
-        return Hit(jnp.full((n,), _INF), jnp.full((n,), -1, jnp.int32), jnp.zeros((n, 3)))
+        return Hit(*no_hit())
     dist = jnp.stack([b[0] for b in best], axis=1)
     g = jnp.argmin(dist, axis=1)
     rows = jnp.arange(n)
