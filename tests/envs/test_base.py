@@ -7,7 +7,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from mujoco import mjx
 
+import vtjax
 from vtjax.envs import panda
 
 
@@ -47,6 +49,37 @@ def test_mjx_matches_c_mujoco(compiled):
     # float32 MJX against float64 C over 40 substeps of a moving arm.
     assert max_err < 2e-3, max_err
     assert np.abs(np.asarray(data.qpos) - d.qpos)[:7].max() < 2e-3
+
+
+# TactileLift has the most contact pairs; the other two run in the --full tier.
+@pytest.mark.parametrize("task", [t if t == "tactile_lift" else pytest.param(t, marks=pytest.mark.slow)
+                                  for t in vtjax.TASKS])
+def test_reset_reads_what_a_full_forward_gives_and_steps_the_same(compiled_by_task, task):
+    """A reset skips the solve (base.reset_forward): every field an observation, a reward or the
+    OSC reads equals mjx.forward's, and steps from either state are the same. To float32 rounding:
+    the two are different programs; a skipped field read by a step would differ by far more."""
+    c = compiled_by_task(task)
+    state = c.reset(c.keys(seed=5))
+    full = jax.jit(jax.vmap(lambda sys, d: mjx.forward(c.env.model_with(sys), d)))(state.info["sys"], state.data)
+    for field in ("xpos", "xmat", "xanchor", "xaxis", "geom_xpos", "geom_xmat", "site_xpos", "site_xmat",
+                  "cam_xpos", "cam_xmat", "qfrc_bias"):
+        np.testing.assert_allclose(getattr(state.data, field), getattr(full, field), rtol=1e-5, atol=1e-6,
+                                   err_msg=field)
+    for field in ("geom1", "geom2"):
+        np.testing.assert_array_equal(getattr(state.data._impl.contact, field), getattr(full._impl.contact, field))
+    for field in ("dist", "pos", "frame"):
+        np.testing.assert_allclose(getattr(state.data._impl.contact, field), getattr(full._impl.contact, field),
+                                   rtol=1e-5, atol=1e-6, err_msg=field)
+    for field in ("cinert", "crb", "qLD"):  # the mass matrix and its factor (the OSC's)
+        np.testing.assert_allclose(getattr(state.data._impl, field), getattr(full._impl, field), rtol=1e-5,
+                                   atol=1e-6, err_msg=field)
+    actions = jax.random.uniform(jax.random.key(1), (c.keys().shape[0], c.env.action_size), minval=-1, maxval=1)
+    a, b = state, state.replace(data=full)
+    for _ in range(3):
+        a, b = c.step(a, actions), c.step(b, actions)
+    for x, y in zip(jax.tree.leaves((a.obs, a.reward, a.metrics, a.data.qpos, a.data.qvel)),
+                    jax.tree.leaves((b.obs, b.reward, b.metrics, b.data.qpos, b.data.qvel))):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
 
 
 def test_batched_reset_shapes_and_dtypes(compiled):

@@ -69,6 +69,15 @@ def mass_matrix_layout(backend: str | None = None) -> mujoco.mjtJacobian:
     return mujoco.mjtJacobian.mjJAC_SPARSE if backend == "cpu" else mujoco.mjtJacobian.mjJAC_DENSE
 
 
+def reset_forward(m: mjx.Model, data: mjx.Data) -> mjx.Data:
+    """`mjx.forward` up to the velocities: poses, contacts, mass matrix and bias forces, which is
+    all that an observation, a reward and the OSC read of a fresh state. The actuation,
+    accelerations and constraint solve are skipped: the next `mjx.step` computes them again and,
+    with warm-start off, reads none of them, so the trajectory is the same and the reset compiles
+    without a copy of the solver."""
+    return mjx.fwd_velocity(m, mjx.fwd_position(m, data))
+
+
 def _id(m: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
     i = mujoco.mj_name2id(m, kind, name)
     if i < 0:
@@ -232,8 +241,7 @@ class Env:
         data = data.replace(qpos=data.qpos.at[jnp.array(self.arm.qpos)].set(q0))
         data, sys = self._reset_task(k_task, data, sys)
         m = self.model_with(sys)
-        data = mjx.forward(m, data)
-        return data, sys, q0, visual
+        return reset_forward(m, data), sys, q0, visual
 
     def visual_params(self, key: jax.Array):
         """This episode's looks: DR Visual draws them from `key`; without it, the model's own.
