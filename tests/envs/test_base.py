@@ -73,7 +73,7 @@ def test_reset_reads_what_a_full_forward_gives_and_steps_the_same(compiled_by_ta
     for field in ("cinert", "crb", "qLD"):  # the mass matrix and its factor (the OSC's)
         np.testing.assert_allclose(getattr(state.data._impl, field), getattr(full._impl, field), rtol=1e-5,
                                    atol=1e-6, err_msg=field)
-    actions = jax.random.uniform(jax.random.key(1), (c.keys().shape[0], c.env.action_size), minval=-1, maxval=1)
+    actions = jax.random.uniform(jax.random.key(1), (state.reward.shape[0], c.env.action_size), minval=-1, maxval=1)
     a, b = state, state.replace(data=full)
     for _ in range(3):
         a, b = c.step(a, actions), c.step(b, actions)
