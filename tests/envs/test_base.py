@@ -175,3 +175,27 @@ def test_batch_step_equals_vmapped_step_across_a_reset(compiled_by_task):
         np.testing.assert_array_equal(x, y)
     # The final observation of the finished episode is kept for the replay.
     assert not np.allclose(a_obs[1]["proprio"][h - 1], a_obs[0]["proprio"][h - 1])
+
+
+@pytest.mark.slow
+def test_batch_step_renders_last_and_fresh_observations_like_the_vmapped_step():
+    """Every sensor, episodes ending at different steps: batch_step's one compiled render loop
+    (the step's last observations, then the fresh episodes') against vmap(step)."""
+    env = vtjax.make("tactile_reach", sensors=("camera", "tactile", "proprio"), image_size=16, horizon=3)
+    reset, step, batch_step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)), jax.jit(env.batch_step)
+    s = reset(jax.random.split(jax.random.key(3), 3))
+    s = s.replace(info=dict(s.info, step=jnp.array([0, 1, 2], jnp.int32)))  # one env done at each step
+    for t in range(4):
+        act = jax.random.uniform(jax.random.key(t), (3, env.action_size), minval=-1, maxval=1)
+        a, b = step(s, act), batch_step(s, act)
+        assert np.asarray(a.done).tolist() == [t % 3 == 2, t % 3 == 1, t % 3 == 0]
+        for x, y in zip(jax.tree.leaves((a.obs, a.info["final_obs"], a.info["contact"], a.info["final_contact"],
+                                         a.data.qpos, a.metrics)),
+                        jax.tree.leaves((b.obs, b.info["final_obs"], b.info["contact"], b.info["final_contact"],
+                                         b.data.qpos, b.metrics))):
+            x, y = np.asarray(x), np.asarray(y)
+            if x.dtype == np.uint8:  # pixels: float32 round-off may tip one across a level
+                assert np.abs(x.astype(int) - y).max() <= 1 and np.mean(x != y) < 0.01
+            else:
+                np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
+        s = a

@@ -12,8 +12,9 @@ HORIZON = 3
 
 
 class Toy:
-    """A task env's interface: position x += action, reward x, contact when x > 1, success when
-    x > 2, done at the horizon. A reset draws x0 from its key and keeps the next key."""
+    """A task env's interface (reset / step, each an unobserved half then `observe`): position
+    x += action, reward x, contact when x > 1, success when x > 2, done at the horizon. A reset
+    draws x0 from its key and keeps the next key."""
 
     horizon = HORIZON
     name = "toy"
@@ -23,18 +24,29 @@ class Toy:
         return self
 
     def reset(self, key):
-        key, sub = jax.random.split(key)
-        x = jax.random.uniform(sub, ())
-        info = {"step": jnp.zeros((), jnp.int32), "key": key, "contact": x > 1.0}
-        return State(data={"x": x}, obs={"x": x}, reward=jnp.zeros(()), done=jnp.zeros((), bool),
-                     metrics={"success": jnp.zeros(()), "reward/x": jnp.zeros(())}, info=info)
+        return self.observe(self.reset_unobserved(key))
 
     def step(self, state, action):
+        return self.observe(self.step_unobserved(state, action))
+
+    def reset_unobserved(self, key):
+        key, sub = jax.random.split(key)
+        x = jax.random.uniform(sub, ())
+        info = {"step": jnp.zeros((), jnp.int32), "key": key, "contact": jnp.zeros((), bool), "sys": {},
+                "visual": {}}
+        return State(data={"x": x}, obs={}, reward=jnp.zeros(()), done=jnp.zeros((), bool),
+                     metrics={"success": jnp.zeros(()), "reward/x": jnp.zeros(())}, info=info)
+
+    def step_unobserved(self, state, action):
         x = state.data["x"] + action
         step = state.info["step"] + 1
         metrics = dict(state.metrics, success=(x > 2.0).astype(jnp.float32), **{"reward/x": x})
-        return State(data={"x": x}, obs={"x": x}, reward=x, done=step >= self.horizon, metrics=metrics,
-                     info=dict(state.info, step=step, contact=x > 1.0))
+        return State(data={"x": x}, obs={}, reward=x, done=step >= self.horizon, metrics=metrics,
+                     info=dict(state.info, step=step, contact=jnp.zeros((), bool)))
+
+    def observe(self, state):
+        x = state.data["x"]
+        return state.replace(obs={"x": x}, info=dict(state.info, contact=x > 1.0))
 
 
 def test_totals_auto_reset_and_final_observation_against_hand_kept_ones():

@@ -303,3 +303,24 @@ def test_batch_any_ors_over_the_vmapped_batch_only():
     f = jax.vmap(lambda v: jax.lax.cond(R.batch_any(v > 0), lambda: v * 2, lambda: v))
     np.testing.assert_array_equal(jax.jit(f)(jnp.array([-1.0, -2.0])), [-1.0, -2.0])
     np.testing.assert_array_equal(jax.jit(f)(jnp.array([-1.0, 2.0])), [-2.0, 4.0])
+
+
+def test_each_env_casts_only_the_geoms_it_may_hit(prim_model, prim_data):
+    """Vmapped `may_hit` differing per env (none, one, half, every geom): each env's hits equal
+    a dense cast with the others hidden, though the batch casts every geom some env may hit."""
+    scene = S.scene_from_model(prim_model)
+    rng = np.random.default_rng(5)
+    origins, dirs = _rays_at(prim_model, prim_data, list(range(prim_model.ngeom)), 400, rng)
+    ngeom = prim_model.ngeom
+    masks = np.zeros((4, ngeom), bool)
+    masks[1, prim_model.geom("sphere").id] = True
+    masks[2] = rng.uniform(size=ngeom) < 0.5
+    masks[3] = True
+    cast = jax.jit(jax.vmap(lambda m: R.cast(scene, prim_data.geom_xpos, prim_data.geom_xmat, origins, dirs,
+                                             may_hit=m)))
+    packed = cast(jnp.asarray(masks))
+    for i, m in enumerate(masks):
+        dense = R.cast(scene, prim_data.geom_xpos, prim_data.geom_xmat, origins, dirs, geom_mask=m)
+        np.testing.assert_array_equal(np.asarray(packed.geom_id[i]), np.asarray(dense.geom_id))
+        np.testing.assert_allclose(np.asarray(packed.dist_m[i]), np.asarray(dense.dist_m), rtol=1e-6)
+    assert np.all(np.asarray(packed.geom_id[0]) == -1) and len(set(np.asarray(packed.geom_id[3]).tolist())) > 3

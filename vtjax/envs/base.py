@@ -261,13 +261,17 @@ class Env:
 
         The state's own key (`info["key"]`) is the one the next episode resets from
         (`vtjax.envs.wrappers.Episodes`)."""
+        return self.observe(self.reset_unobserved(key))
+
+    def reset_unobserved(self, key: jax.Array) -> State:
+        """`reset` up to the observations: obs is {} and info["contact"] the physics' pad
+        contact until `observe` renders them."""
         key, sub = jax.random.split(key)
         data, sys, q_home, visual = self._reset_physics(sub)
-        obs, contact = self._observe(data, sys, visual)
         info = {"step": jnp.zeros((), jnp.int32), "key": key, "sys": sys, "q_home": q_home, "visual": visual,
-                "contact": contact}
+                "contact": self.pad_contact(data)}
         metrics = {"success": jnp.zeros((), jnp.float32), **_term_metrics(self.reward_terms(data))}
-        return State(data=data, obs=obs, reward=jnp.zeros((), jnp.float32), done=jnp.zeros((), bool),
+        return State(data=data, obs={}, reward=jnp.zeros((), jnp.float32), done=jnp.zeros((), bool),
                      metrics=metrics, info=info)
 
     def physics_step(self, sys: dict[str, jax.Array], data: mjx.Data, action: jax.Array,
@@ -299,6 +303,10 @@ class Env:
         (this step's value, before the success override; `reward_terms`). Keys a wrapper put
         in `metrics` or `info` are carried through.
         """
+        return self.observe(self.step_unobserved(state, action))
+
+    def step_unobserved(self, state: State, action: jax.Array) -> State:
+        """`step` up to the observations (see `reset_unobserved`)."""
         action = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
         info = state.info
         data, _ = self.physics_step(info["sys"], state.data, action, info["q_home"])
@@ -308,11 +316,16 @@ class Env:
         reward = jnp.where(finite, reward, 0.0).astype(jnp.float32)
         step = info["step"] + 1
         done = (step >= self.horizon) | ~finite
-        obs, contact = self._observe(data, info["sys"], info["visual"])
         metrics = dict(state.metrics, success=success.astype(jnp.float32))
         metrics.update(_term_metrics({k: jnp.where(finite, v, 0.0) for k, v in terms.items()}))
-        return State(data=data, obs=obs, reward=reward, done=done, metrics=metrics,
-                     info=dict(info, step=step, contact=contact))
+        return State(data=data, obs={}, reward=reward, done=done, metrics=metrics,
+                     info=dict(info, step=step, contact=self.pad_contact(data)))
+
+    def observe(self, state: State) -> State:
+        """The state with its observations (`obs`) and tactile contact flag (`info["contact"]`)
+        rendered from its physics, its episode's model fields and looks."""
+        obs, contact = self._observe(state.data, state.info["sys"], state.info["visual"])
+        return state.replace(obs=obs, info=dict(state.info, contact=contact))
 
     def _with_sizes(self, scene, sys: dict[str, jax.Array]):
         """The render scene with this episode's geom sizes (TactileLift's cube)."""

@@ -65,35 +65,75 @@ class Episodes(Wrapper):
 
     def advance(self, state: State, action: jax.Array) -> State:
         """One control step without the auto-reset: where `done` is set, the state is the episode's last."""
-        s = self.env.step(state, action)
-        met = s.metrics
-        metrics = dict(met, **{"return": met["return"] + s.reward,
-                               "success_any": jnp.maximum(met["success_any"], met["success"]),
-                               "contacts": met["contacts"] + s.info["contact"].astype(jnp.float32)})
-        return s.replace(metrics=metrics, info=dict(s.info, final_obs=s.obs, final_contact=s.info["contact"]))
+        return self._tally(self.env.step(state, action))
 
     def auto_reset(self, state: State) -> State:
         """Where `state.done`: a fresh episode from the state's key, the finished one's totals
         in `episode_*` and its last observation in `info["final_obs"]`. Elsewhere: unchanged."""
-        done = state.done
-        fresh = self.env.reset(state.info["key"])
-        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), a, b)
-        met = dict(state.metrics)
-        for ongoing, name in TOTALS.items():
-            met[f"episode_{name}"] = jnp.where(done, met[ongoing], met[f"episode_{name}"])
-            met[ongoing] = jnp.where(done, 0.0, met[ongoing])
-        met["episodes"] = met["episodes"] + done.astype(jnp.float32)
-        info = pick(fresh.info, {k: state.info[k] for k in fresh.info})
-        info.update(final_obs=state.obs, final_contact=state.info["contact"])
-        return state.replace(data=pick(fresh.data, state.data), obs=pick(fresh.obs, state.obs), metrics=met,
-                             info=info)
+        return self._restart(state, self.env.reset(state.info["key"]))
 
     def step(self, state: State, action: jax.Array) -> State:
         """`advance`, then `auto_reset`."""
         return self.auto_reset(self.advance(state, action))
 
     def batch_step(self, states: State, actions: jax.Array) -> State:
-        """`jax.vmap(env.step)` over a batch, but the reset branch (and its rendering) only runs
-        on steps where some environment is done: equal results, less work per step."""
-        stepped = jax.vmap(self.advance)(states, actions)
-        return jax.lax.cond(jnp.any(stepped.done), jax.vmap(self.auto_reset), lambda s: s, stepped)
+        """`jax.vmap(env.step)` over a batch, with equal results and less work and compile: the
+        reset's physics runs only on steps where some environment is done, and the observation
+        (camera, pads) is compiled once, in a loop of one pass (the step's last observations)
+        or two (then the fresh episodes')."""
+        env = self.env
+        stepped = jax.vmap(env.step_unobserved)(states, actions)
+        done = stepped.done
+
+        def started(s):  # the fresh episodes' physics and bookkeeping where done, unobserved
+            fresh = jax.vmap(env.reset_unobserved)(s.info["key"])
+            pick = lambda a, b: _where(done, a, b)
+            return s.replace(data=pick(fresh.data, s.data),
+                             info=dict(s.info, **pick(fresh.info, {k: s.info[k] for k in fresh.info})))
+
+        restarted = jax.lax.cond(jnp.any(done), started, lambda s: s, stepped)
+        views = (stepped, restarted)
+
+        def render(i, bufs):
+            pick = lambda a, b: jnp.where(i == 0, a, b)
+            src = State(data=jax.tree.map(pick, *(v.data for v in views)), obs={}, reward=stepped.reward,
+                        done=done, metrics={}, info={k: jax.tree.map(pick, *(v.info[k] for v in views))
+                                                     for k in ("sys", "visual")})
+            seen = jax.vmap(env.observe)(src)
+            return jax.tree.map(lambda b, x: b.at[i].set(x), bufs, (seen.obs, seen.info["contact"]))
+
+        empty = jax.tree.map(lambda x: jnp.zeros((2, *x.shape), x.dtype), (states.obs, states.info["contact"]))
+        obs, contact = jax.lax.fori_loop(0, 1 + jnp.any(done).astype(jnp.int32), render, empty)
+        last = stepped.replace(obs=jax.tree.map(lambda x: x[0], obs), info=dict(stepped.info, contact=contact[0]))
+        first = restarted.replace(obs=jax.tree.map(lambda x: x[1], obs),
+                                  info=dict(restarted.info, contact=contact[1]))
+        return self._restart(self._tally(last), first)
+
+    def _tally(self, s: State) -> State:
+        """An observed step's state with the running totals updated and it as the final observation."""
+        met = s.metrics
+        metrics = dict(met, **{"return": met["return"] + s.reward,
+                               "success_any": jnp.maximum(met["success_any"], met["success"]),
+                               "contacts": met["contacts"] + s.info["contact"].astype(jnp.float32)})
+        return s.replace(metrics=metrics, info=dict(s.info, final_obs=s.obs, final_contact=s.info["contact"]))
+
+    def _restart(self, state: State, fresh: State) -> State:
+        """`state` where it is not done; where it is, `fresh`'s physics, observations and
+        bookkeeping, with the finished episode's totals and last observation kept."""
+        done = state.done
+        pick = lambda a, b: _where(done, a, b)
+        met = dict(state.metrics)
+        for ongoing, name in TOTALS.items():
+            met[f"episode_{name}"] = jnp.where(done, met[ongoing], met[f"episode_{name}"])
+            met[ongoing] = jnp.where(done, 0.0, met[ongoing])
+        met["episodes"] = met["episodes"] + done.astype(jnp.float32)
+        info = pick({k: fresh.info[k] for k in state.info if k in fresh.info and not k.startswith("final_")},
+                    {k: state.info[k] for k in state.info if k in fresh.info and not k.startswith("final_")})
+        info = dict(state.info, **info, final_obs=state.obs, final_contact=state.info["contact"])
+        return state.replace(data=pick(fresh.data, state.data), obs=pick(fresh.obs, state.obs), metrics=met,
+                             info=info)
+
+
+def _where(done: jax.Array, a, b):
+    """Per environment (leading axes of `done`), `a` where done, else `b`, over matching pytrees."""
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(done.reshape(done.shape + (1,) * (x.ndim - done.ndim)), x, y), a, b)
