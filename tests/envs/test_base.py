@@ -10,7 +10,8 @@ import pytest
 from mujoco import mjx
 
 import vtjax
-from vtjax.envs import panda
+from vtjax.envs import panda, scenes
+from vtjax.envs.scripted import scripted_policy
 
 
 def _c_model(env, sys):
@@ -49,6 +50,38 @@ def test_mjx_matches_c_mujoco(compiled):
     # float32 MJX against float64 C over 40 substeps of a moving arm.
     assert max_err < 2e-3, max_err
     assert np.abs(np.asarray(data.qpos) - d.qpos)[:7].max() < 2e-3
+
+
+
+def test_tactile_lift_contact_cap_keeps_every_contact_of_a_grasp(compiled_by_task):
+    """MJX keeps TactileLift's deepest LIFT_MAX_CONTACT_POINTS contacts. Along a scripted grasp
+    and lift, C MuJoCo (all contacts) never counts more, and from each synced state one control
+    step of MJX follows C's."""
+    c = compiled_by_task("tactile_lift")
+    env = c.env
+    policy = jax.jit(jax.vmap(scripted_policy(env)))
+    s = c.reset(c.keys(seed=7))
+    m = _c_model(env, jax.tree.map(lambda x: x[0], s.info["sys"]))
+    most, errors = 0, []
+    for t in range(100):
+        a = policy(s)
+        if t % 4 == 0:
+            one = jax.tree.map(lambda x: x[0], s)
+            d = mujoco.MjData(m)
+            for field in ("qpos", "qvel", "mocap_pos", "mocap_quat", "ctrl", "eq_active"):
+                getattr(d, field)[:] = np.asarray(getattr(one.data, field))
+            mujoco.mj_forward(m, d)
+            data, ctrls = c.physics_step(one.info["sys"], one.data, a[0], one.info["q_home"])
+            for ctrl in np.asarray(ctrls):
+                d.ctrl[:] = ctrl
+                mujoco.mj_step(m, d)
+                most = max(most, d.ncon)
+            errors.append(np.max(np.abs(np.asarray(data.qpos) - d.qpos)))
+        s = c.step(s, a)
+    assert float(s.metrics["success_any"][0]) == 1.0 and most >= 8  # it grasped: pads and cube in contact
+    assert most <= scenes.LIFT_MAX_CONTACT_POINTS, most
+    # float32 MJX against float64 C, one control step from the same state, in and out of contact.
+    assert max(errors) < 0.05 and np.median(errors) < 2e-3, errors
 
 
 # TactileLift has the most contact pairs; the other two run in the --full tier.

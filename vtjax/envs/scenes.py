@@ -22,7 +22,7 @@ _OBJ_EE_ONLY = 'contype="4" conaffinity="2"'
 
 
 def _scene(name: str, end_effector: str, table_half: tuple[float, float], objects: str, assets: str = "",
-           equality: str = "", extra_default: str = "") -> str:
+           equality: str = "", extra_default: str = "", custom: str = "") -> str:
     tx, ty = table_half
     return f"""<mujoco model="{name}">
   <compiler angle="radian" autolimits="true"/>
@@ -55,6 +55,7 @@ def _scene(name: str, end_effector: str, table_half: tuple[float, float], object
   </worldbody>
 {panda.actuator_xml(end_effector)}
   {equality}
+  {custom}
 </mujoco>"""
 
 
@@ -148,6 +149,9 @@ LIFT_N_PROTRUSIONS = 6
 LIFT_PROTRUSION_RADIUS = 0.004
 # Protrusions are far more slippery than the cube's faces.
 LIFT_PROTRUSION_FRICTION = "0.1 0.005 0.0001"
+# MJX solves every candidate contact slot (80 here, nearly all inactive); it keeps the 32
+# deepest. C MuJoCo, which ignores this, counts at most 20 along a scripted grasp and lift.
+LIFT_MAX_CONTACT_POINTS = 32
 
 
 def tactile_lift_xml() -> str:
@@ -163,4 +167,5 @@ def tactile_lift_xml() -> str:
       <geom name="cube" type="box" size="{s} {s} {s}" rgba="0.8 0.15 0.15 1" friction="1 0.005 0.0001" density="1000" {_OBJ}/>
 {bumps}
     </body>"""
-    return _scene("tactile_lift", "gripper", (0.4, 0.4), objects)
+    custom = f'<custom><numeric name="max_contact_points" data="{LIFT_MAX_CONTACT_POINTS}"/></custom>'
+    return _scene("tactile_lift", "gripper", (0.4, 0.4), objects, custom=custom)
