@@ -136,4 +136,5 @@ class Episodes(Wrapper):
 
 def _where(done: jax.Array, a, b):
     """Per environment (leading axes of `done`), `a` where done, else `b`, over matching pytrees."""
-    return jax.tree_util.tree_map(lambda x, y: jnp.where(done.reshape(done.shape + (1,) * (x.ndim - done.ndim)), x, y), a, b)
+    return jax.tree_util.tree_map(
+        lambda x, y: jnp.where(done.reshape(done.shape + (1,) * (x.ndim - done.ndim)), x, y), a, b)
