@@ -110,9 +110,10 @@ def test_reset_reads_what_a_full_forward_gives_and_steps_the_same(compiled_by_ta
     a, b = state, state.replace(data=full)
     for _ in range(3):
         a, b = c.step(a, actions), c.step(b, actions)
+    # atol: a resting cube's velocities are the solver's float32 noise, about 1e-5 m/s.
     for x, y in zip(jax.tree.leaves((a.obs, a.reward, a.metrics, a.data.qpos, a.data.qvel)),
                     jax.tree.leaves((b.obs, b.reward, b.metrics, b.data.qpos, b.data.qvel))):
-        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-4)
 
 
 def test_batched_reset_shapes_and_dtypes(compiled):
