@@ -85,11 +85,9 @@ class Episodes(Wrapper):
         stepped = jax.vmap(env.step_unobserved)(states, actions)
         done = stepped.done
 
-        def started(s):  # the fresh episodes' physics and bookkeeping where done, unobserved
+        def started(s):  # every env's fresh episode, unobserved; `_restart` keeps it where done
             fresh = jax.vmap(env.reset_unobserved)(s.info["key"])
-            pick = lambda a, b: _where(done, a, b)
-            return s.replace(data=pick(fresh.data, s.data),
-                             info=dict(s.info, **pick(fresh.info, {k: s.info[k] for k in fresh.info})))
+            return s.replace(data=fresh.data, info=dict(s.info, **fresh.info))
 
         restarted = jax.lax.cond(jnp.any(done), started, lambda s: s, stepped)
         views = (stepped, restarted)
@@ -127,8 +125,8 @@ class Episodes(Wrapper):
             met[f"episode_{name}"] = jnp.where(done, met[ongoing], met[f"episode_{name}"])
             met[ongoing] = jnp.where(done, 0.0, met[ongoing])
         met["episodes"] = met["episodes"] + done.astype(jnp.float32)
-        info = pick({k: fresh.info[k] for k in state.info if k in fresh.info and not k.startswith("final_")},
-                    {k: state.info[k] for k in state.info if k in fresh.info and not k.startswith("final_")})
+        keys = [k for k in state.info if k in fresh.info and not k.startswith("final_")]
+        info = pick({k: fresh.info[k] for k in keys}, {k: state.info[k] for k in keys})
         info = dict(state.info, **info, final_obs=state.obs, final_contact=state.info["contact"])
         return state.replace(data=pick(fresh.data, state.data), obs=pick(fresh.obs, state.obs), metrics=met,
                              info=info)
