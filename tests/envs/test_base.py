@@ -22,6 +22,16 @@ def _c_model(env, sys):
     return m
 
 
+def _c_data(m, data):
+    """C MuJoCo data in the state of one env's mjx.Data (its positions, velocities, mocap bodies,
+    controls and active equalities), forwarded."""
+    d = mujoco.MjData(m)
+    for field in ("qpos", "qvel", "mocap_pos", "mocap_quat", "ctrl", "eq_active"):
+        getattr(d, field)[:] = np.asarray(getattr(data, field))
+    mujoco.mj_forward(m, d)
+    return d
+
+
 def test_mjx_matches_c_mujoco(compiled):
     """Same initial state, same per-substep controls: MJX and mj_step give the same trajectory."""
     env = compiled.env
@@ -29,14 +39,7 @@ def test_mjx_matches_c_mujoco(compiled):
     state = jax.tree.map(lambda x: x[0], compiled.reset(compiled.keys(seed=3)))
     rng = np.random.default_rng(0)
     m = _c_model(env, state.info["sys"])
-    d = mujoco.MjData(m)
-    d.qpos[:] = np.asarray(state.data.qpos)
-    d.qvel[:] = np.asarray(state.data.qvel)
-    d.mocap_pos[:] = np.asarray(state.data.mocap_pos)
-    d.mocap_quat[:] = np.asarray(state.data.mocap_quat)
-    d.ctrl[:] = np.asarray(state.data.ctrl)
-    d.eq_active[:] = np.asarray(state.data.eq_active)
-    mujoco.mj_forward(m, d)
+    d = _c_data(m, state.data)
     data = state.data
     max_err = 0.0
     for _ in range(4):
@@ -50,7 +53,6 @@ def test_mjx_matches_c_mujoco(compiled):
     # float32 MJX against float64 C over 40 substeps of a moving arm.
     assert max_err < 2e-3, max_err
     assert np.abs(np.asarray(data.qpos) - d.qpos)[:7].max() < 2e-3
-
 
 
 def test_tactile_lift_contact_cap_keeps_every_contact_of_a_grasp(compiled_by_task):
@@ -67,10 +69,7 @@ def test_tactile_lift_contact_cap_keeps_every_contact_of_a_grasp(compiled_by_tas
         a = policy(s)
         if t % 4 == 0:
             one = jax.tree.map(lambda x: x[0], s)
-            d = mujoco.MjData(m)
-            for field in ("qpos", "qvel", "mocap_pos", "mocap_quat", "ctrl", "eq_active"):
-                getattr(d, field)[:] = np.asarray(getattr(one.data, field))
-            mujoco.mj_forward(m, d)
+            d = _c_data(m, one.data)
             data, ctrls = c.physics_step(one.info["sys"], one.data, a[0], one.info["q_home"])
             for ctrl in np.asarray(ctrls):
                 d.ctrl[:] = ctrl
