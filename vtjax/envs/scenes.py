@@ -149,8 +149,9 @@ LIFT_N_PROTRUSIONS = 6
 LIFT_PROTRUSION_RADIUS = 0.004
 # Protrusions are far more slippery than the cube's faces.
 LIFT_PROTRUSION_FRICTION = "0.1 0.005 0.0001"
-# MJX solves every candidate contact slot (80 here, nearly all inactive); it keeps the 32
-# deepest. C MuJoCo, which ignores this, counts at most 20 along a scripted grasp and lift.
+# MJX solves every candidate contact slot (80 here, nearly all inactive); keeping the deepest
+# 32, more than a grasp and lift holds at once (tests/envs/test_base.py, against C MuJoCo),
+# halves the solver's rows. C MuJoCo ignores it.
 LIFT_MAX_CONTACT_POINTS = 32
 
 
