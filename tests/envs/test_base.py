@@ -55,30 +55,35 @@ def test_mjx_matches_c_mujoco(compiled):
     assert np.abs(np.asarray(data.qpos) - d.qpos)[:7].max() < 2e-3
 
 
-def test_tactile_lift_contact_cap_keeps_every_contact_of_a_grasp(compiled_by_task):
-    """MJX keeps TactileLift's deepest LIFT_MAX_CONTACT_POINTS contacts. Along a scripted grasp
-    and lift, C MuJoCo (all contacts) never counts more, and from each synced state one control
-    step of MJX follows C's."""
-    c = compiled_by_task("tactile_lift")
-    env = c.env
+def test_contact_cap_keeps_every_contact_of_a_scripted_episode(compiled):
+    """MJX keeps a scene's deepest `max_contact_points` contacts where the scene sets it (all its
+    candidate contacts elsewhere). Along the task's scripted episode, C MuJoCo (every contact)
+    never counts more, and from each synced state one control step of MJX follows C's."""
+    env = compiled.env
     policy = jax.jit(jax.vmap(scripted_policy(env)))
-    s = c.reset(c.keys(seed=7))
+    s = compiled.reset(compiled.keys(seed=7))
     m = _c_model(env, jax.tree.map(lambda x: x[0], s.info["sys"]))
+    i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, "max_contact_points")
+    slots = s.data._impl.contact.dist.shape[-1]
+    if env.name in scenes.MAX_CONTACT_POINTS:
+        assert slots == int(m.numeric_data[m.numeric_adr[i]]) == scenes.MAX_CONTACT_POINTS[env.name]
+    else:
+        assert i < 0
     most, errors = 0, []
     for t in range(100):
         a = policy(s)
         if t % 4 == 0:
             one = jax.tree.map(lambda x: x[0], s)
             d = _c_data(m, one.data)
-            data, ctrls = c.physics_step(one.info["sys"], one.data, a[0], one.info["q_home"])
+            data, ctrls = compiled.physics_step(one.info["sys"], one.data, a[0], one.info["q_home"])
             for ctrl in np.asarray(ctrls):
                 d.ctrl[:] = ctrl
                 mujoco.mj_step(m, d)
                 most = max(most, d.ncon)
             errors.append(np.max(np.abs(np.asarray(data.qpos) - d.qpos)))
-        s = c.step(s, a)
-    assert float(s.metrics["success_any"][0]) == 1.0 and most >= 8  # it grasped: pads and cube in contact
-    assert most <= scenes.LIFT_MAX_CONTACT_POINTS, most
+        s = compiled.step(s, a)
+    assert float(s.metrics["success_any"][0]) == 1.0 and most >= 2  # it solved the task, in contact
+    assert most <= slots, (most, slots)
     # float32 MJX against float64 C, one control step from the same state, in and out of contact.
     assert max(errors) < 0.05 and np.median(errors) < 2e-3, errors
 

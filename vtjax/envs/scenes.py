@@ -16,14 +16,21 @@ TABLE_TOP = 0.8
 CONTROL_DT = 0.05  # 20 Hz
 PHYSICS_DT = 0.005
 N_SUBSTEPS = int(round(CONTROL_DT / PHYSICS_DT))
+# MJX solves every candidate contact slot, nearly all inactive at a time. Door and TactileLift
+# keep their deepest few: more than a scripted episode holds at once in C MuJoCo
+# (tests/envs/test_base.py), and far fewer solver rows. TactileReach's physics gained nothing
+# from it (BENCHMARKS.md). C MuJoCo ignores the setting.
+MAX_CONTACT_POINTS = {"door": 16, "tactile_lift": 32}
 
 _OBJ = 'contype="4" conaffinity="3"'
 _OBJ_EE_ONLY = 'contype="4" conaffinity="2"'
 
 
 def _scene(name: str, end_effector: str, table_half: tuple[float, float], objects: str, assets: str = "",
-           equality: str = "", extra_default: str = "", custom: str = "") -> str:
+           equality: str = "", extra_default: str = "") -> str:
     tx, ty = table_half
+    cap = MAX_CONTACT_POINTS.get(name)
+    custom = f'<custom><numeric name="max_contact_points" data="{cap}"/></custom>' if cap else ""
     return f"""<mujoco model="{name}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{PHYSICS_DT}" iterations="8" ls_iterations="8" integrator="Euler">
@@ -149,10 +156,6 @@ LIFT_N_PROTRUSIONS = 6
 LIFT_PROTRUSION_RADIUS = 0.004
 # Protrusions are far more slippery than the cube's faces.
 LIFT_PROTRUSION_FRICTION = "0.1 0.005 0.0001"
-# MJX solves every candidate contact slot (80 here, nearly all inactive); keeping the deepest
-# 32, more than a grasp and lift holds at once (tests/envs/test_base.py, against C MuJoCo),
-# halves the solver's rows. C MuJoCo ignores it.
-LIFT_MAX_CONTACT_POINTS = 32
 
 
 def tactile_lift_xml() -> str:
@@ -168,5 +171,4 @@ def tactile_lift_xml() -> str:
       <geom name="cube" type="box" size="{s} {s} {s}" rgba="0.8 0.15 0.15 1" friction="1 0.005 0.0001" density="1000" {_OBJ}/>
 {bumps}
     </body>"""
-    custom = f'<custom><numeric name="max_contact_points" data="{LIFT_MAX_CONTACT_POINTS}"/></custom>'
-    return _scene("tactile_lift", "gripper", (0.4, 0.4), objects, custom=custom)
+    return _scene("tactile_lift", "gripper", (0.4, 0.4), objects)
