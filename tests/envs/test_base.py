@@ -92,21 +92,28 @@ def test_contact_cap_keeps_every_contact_of_a_scripted_episode(compiled):
 @pytest.mark.parametrize("task", [t if t == "tactile_lift" else pytest.param(t, marks=pytest.mark.slow)
                                   for t in vtjax.TASKS])
 def test_reset_reads_what_a_full_forward_gives_and_steps_the_same(compiled_by_task, task):
-    """A reset skips the solve (base.reset_forward): every field an observation, a reward or the
-    OSC reads equals mjx.forward's, and steps from either state are the same. To float32 rounding:
-    the two are different programs; a skipped field read by a step would differ by far more."""
+    """A reset skips collision and the solve (base.reset_forward): every field an observation, a
+    reward or the OSC reads equals mjx.forward's, and steps from either state are the same. To
+    float32 rounding: the two are different programs; a skipped field read by a step would differ
+    by far more."""
     c = compiled_by_task(task)
+    forward = jax.jit(jax.vmap(lambda sys, d: mjx.forward(c.env.model_with(sys), d)))
     state = c.reset(c.keys(seed=5))
-    full = jax.jit(jax.vmap(lambda sys, d: mjx.forward(c.env.model_with(sys), d)))(state.info["sys"], state.data)
+    full = forward(state.info["sys"], state.data)
     for field in ("xpos", "xmat", "xanchor", "xaxis", "geom_xpos", "geom_xmat", "site_xpos", "site_xmat",
                   "cam_xpos", "cam_xmat", "qfrc_bias"):
         np.testing.assert_allclose(getattr(state.data, field), getattr(full, field), rtol=1e-5, atol=1e-6,
                                    err_msg=field)
-    for field in ("geom1", "geom2"):
-        np.testing.assert_array_equal(getattr(state.data._impl.contact, field), getattr(full._impl.contact, field))
-    for field in ("dist", "pos", "frame"):
-        np.testing.assert_allclose(getattr(state.data._impl.contact, field), getattr(full._impl.contact, field),
-                                   rtol=1e-5, atol=1e-6, err_msg=field)
+    # A reset has no contacts; what reads them (the pad flag, the reward terms) reads the same from
+    # a full forward's, whose pads touch nothing at a reset: here and over more resets.
+    for seed in range(5, 9):
+        s = state if seed == 5 else c.reset(c.keys(seed=seed))
+        f = full if seed == 5 else forward(s.info["sys"], s.data)
+        assert not np.any(np.asarray(s.data._impl.contact.dist) < 0)
+        pads = np.asarray(jax.vmap(c.env.pad_contact)(f))
+        assert not pads.any() and not np.asarray(s.info["contact"]).any()
+        for name, value in jax.vmap(c.env.reward_terms)(f).items():
+            np.testing.assert_allclose(s.metrics[f"reward/{name}"], value, rtol=1e-5, atol=1e-6, err_msg=name)
     for field in ("cinert", "crb", "qLD"):  # the mass matrix and its factor (the OSC's)
         np.testing.assert_allclose(getattr(state.data._impl, field), getattr(full._impl, field), rtol=1e-5,
                                    atol=1e-6, err_msg=field)

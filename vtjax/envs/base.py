@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import mujoco
 from flax import struct
 from mujoco import mjx
+from mujoco.mjx._src import smooth
 
 from vtjax import render
 from vtjax.envs import dr as dr_lib
@@ -69,13 +70,22 @@ def mass_matrix_layout(backend: str | None = None) -> mujoco.mjtJacobian:
     return mujoco.mjtJacobian.mjJAC_SPARSE if backend == "cpu" else mujoco.mjtJacobian.mjJAC_DENSE
 
 
+# mjx.fwd_position's steps without its collision and constraint rows (MJX has no public call for that).
+_POSITION_WITHOUT_CONTACTS = (smooth.kinematics, smooth.com_pos, smooth.camlight, smooth.tendon, smooth.crb,
+                              smooth.tendon_armature, smooth.factor_m, smooth.transmission)
+
+
 def reset_forward(m: mjx.Model, data: mjx.Data) -> mjx.Data:
-    """`mjx.forward` up to the velocities: poses, contacts, mass matrix and bias forces, which is
-    all that an observation, a reward and the OSC read of a fresh state. The actuation,
+    """`mjx.forward` up to the velocities, without collision: poses, mass matrix and bias forces,
+    which is all that an observation, a reward and the OSC read of a fresh state. No pad touches
+    anything at a reset, so its contact flag and reward terms are those of a full forward; the
+    contact list stays make_data's (no contact) until the first step. The contacts, actuation,
     accelerations and constraint solve are skipped: the next `mjx.step` computes them again and,
     with warm-start off, reads none of them, so the trajectory is the same and the reset compiles
-    without a copy of the solver."""
-    return mjx.fwd_velocity(m, mjx.fwd_position(m, data))
+    without a copy of the collision or the solver."""
+    for fn in _POSITION_WITHOUT_CONTACTS:
+        data = fn(m, data)
+    return mjx.fwd_velocity(m, data)
 
 
 def _id(m: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
