@@ -39,8 +39,9 @@ _NO_MATERIAL_SPECULAR = 0.5
 _NO_MATERIAL_SHININESS = 0.5
 
 DEFAULT_BACKGROUND_RGB = (0.0, 0.0, 0.0)
-# Side of the square pixel tiles the camera casts at a time (see render_camera); 84 = 4 x 21.
-DEFAULT_TILE = 21
+# Side of the square pixel tiles the camera casts at a time (see render_camera); 84 = 7 x 12.
+# Smaller tiles cull tighter and cost more steps: 12 was the fastest at batch 128 (BENCHMARKS.md).
+DEFAULT_TILE = 12
 
 
 @struct.dataclass
