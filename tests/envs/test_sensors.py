@@ -1,7 +1,6 @@
 """Camera and tactile observations of the tasks (the renderer wired into reset/step)."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
