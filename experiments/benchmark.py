@@ -44,7 +44,6 @@ import json
 import os
 import pathlib
 import platform
-import resource
 import subprocess
 import sys
 import time
@@ -54,6 +53,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+
+from hostmem import host_peak_mb, reset_host_peak  # a sibling module, shared with robosuite_bench.py
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 STEPS_PER_CALL = 10  # control steps per jitted call (a lax.scan), as a training loop does
@@ -78,28 +79,6 @@ REPLAY_TARGET_BYTES = 30_000  # target: camera + palm tactile at most 30 KB per 
 
 # --------------------------------------------------------------------------------------------
 # Memory: host peak RSS per row, device allocator peak, and predicted out-of-memory.
-
-
-def reset_host_peak() -> bool:
-    """Resets the process's peak RSS (VmHWM) to its current RSS; False where unsupported."""
-    try:
-        with open("/proc/self/clear_refs", "w") as f:
-            f.write("5")
-        return True
-    except OSError:
-        return False
-
-
-def host_peak_mb() -> float:
-    """Peak resident memory of this process (MiB): VmHWM, else getrusage's lifetime maxrss."""
-    try:
-        for line in open("/proc/self/status"):
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return peak / 2**20 if sys.platform == "darwin" else peak / 1024
 
 
 def device_peak_mb() -> float | None:

@@ -32,7 +32,7 @@ from PIL import Image
 from vtjax import checkpoint as ckpt
 from vtjax import loop
 from vtjax.agents import make_config
-from vtjax.cli import enable_compilation_cache
+from vtjax.cli import UsageError, enable_compilation_cache
 from vtjax.envs.scripted import scripted_policy
 from vtjax.runfolders import seed_dir
 from vtjax.train import TrainConfig, chunks_needed
@@ -53,8 +53,12 @@ def main(argv=None) -> int:
     if args.steps <= 0:
         p.error(f"--steps must be a positive integer, got {args.steps}")
     out = args.out or pathlib.Path(tempfile.mkdtemp(prefix="vtjax-quickstart-"))
-    if (out / "run").exists():
-        p.error(f"{out / 'run'} exists already (a run folder from an earlier quickstart): pass another --out")
+    try:  # the run loop's own check of its folder, before anything is written
+        loop.check_new_folder(out / "run")
+    except loop.RunFolderExists as e:
+        p.error(f"{e} (from an earlier quickstart): pass another --out")
+    except UsageError as e:
+        p.error(str(e))
     out.mkdir(parents=True, exist_ok=True)
     enable_compilation_cache()
     t0 = time.perf_counter()

@@ -22,21 +22,12 @@ import argparse
 import json
 import os
 import platform
-import resource
 import sys
 import time
 
 import numpy as np
 
-
-def host_peak_mb() -> float:
-    try:
-        for line in open("/proc/self/status"):
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+from hostmem import host_peak_mb  # standard library only, as this venv has no vtjax
 
 
 def tune_renderer(env) -> None:

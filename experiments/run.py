@@ -335,7 +335,10 @@ def _run(argv, stop: loop.StopFlag | None = None) -> int:
                            keep=given("keep_checkpoints", 3), command=command, videos=given("videos", 1),
                            seed_layout=given("seed_layout", "chunks"),
                            protocol_episodes=given("protocol_episodes", 0))
-    loop.run(cfg, out, seeds, opts, record=record, preset=args.preset or "paper", stop=stop)
+    try:
+        loop.run(cfg, out, seeds, opts, record=record, preset=args.preset or "paper", stop=stop)
+    except loop.RunFolderExists as e:
+        raise UsageError(f"{e}; pass --resume to continue it, or another --out") from None
     return EXIT_OK
 
 

@@ -9,6 +9,7 @@ creates it once) and is skipped without it.
 import importlib.util
 import math
 import pathlib
+import subprocess
 import sys
 
 import jax
@@ -19,6 +20,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def _load():
+    if str(ROOT / "experiments") not in sys.path:  # its sibling import (hostmem)
+        sys.path.insert(0, str(ROOT / "experiments"))
     spec = importlib.util.spec_from_file_location("vtjax_benchmark", ROOT / "experiments" / "benchmark.py")
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
@@ -172,6 +175,15 @@ def test_flags():
         with pytest.raises(SystemExit):
             bench.parse_args(bad)
     assert bench.host_peak_mb() > 0 and isinstance(bench.reset_host_peak(), bool)
+
+
+def test_robosuite_script_starts_without_vtjax(tmp_path):
+    # It runs in robosuite's venv: its imports, the shared hostmem included, need no vtjax or jax.
+    code = ("import sys; sys.modules['vtjax'] = sys.modules['jax'] = None; sys.argv = ['robosuite_bench.py', '--help']; "
+            f"sys.path.insert(0, {str(ROOT / 'experiments')!r}); import runpy; "
+            f"runpy.run_path({str(ROOT / 'experiments' / 'robosuite_bench.py')!r}, run_name='__main__')")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert done.returncode == 0 and "--camera" in done.stdout, done.stderr
 
 
 def test_failed_baseline_is_a_row(capsys):

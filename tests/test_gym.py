@@ -43,7 +43,9 @@ def test_reset_equals_vtjax_and_is_seeded(vec):
     ref = jax.jit(jax.vmap(vec.env.reset))(jax.random.split(jax.random.key(5), N))  # a persistent-cache hit
     np.testing.assert_array_equal(obs["proprio"], np.asarray(ref.obs["proprio"]))
     assert obs in vec.observation_space and obs["proprio"].flags.writeable
-    assert set(info) == {k for key in vgym.INFO_KEYS for k in (key, f"_{key}")}
+    terms = ("reward/reach", "reward/turn")  # Door's reward terms
+    assert set(info) == {k for key in (*vgym.INFO_KEYS, *terms) for k in (key, f"_{key}")}
+    assert all(info[k].dtype == np.float32 and info[k].shape == (N,) for k in terms)
     again, _ = vec.reset(seed=5)
     np.testing.assert_array_equal(again["proprio"], obs["proprio"])
     fresh, _ = vec.reset()
@@ -65,6 +67,9 @@ def test_random_rollout_truncates_at_the_horizon_same_step(vec):
         obs, reward, terminated, truncated, info = vec.step(vec.action_space.sample())
         assert obs in vec.observation_space and reward.shape == (N,)
         assert not terminated.any()
+        # The step's reward is the sum of its terms (Door: reach and turn) short of success.
+        terms = info["reward/reach"] + info["reward/turn"]
+        np.testing.assert_allclose(np.where(info.get("final_info", info)["success"], 1.0, terms), reward, rtol=1e-6)
         assert truncated.all() == (t == H) and truncated.any() == (t == H)
         if t < H:
             rewards.append(reward)
@@ -78,6 +83,9 @@ def test_random_rollout_truncates_at_the_horizon_same_step(vec):
             assert np.abs(final[:, :7] - last["proprio"][:, :7]).max() < 0.5  # joint angles one step on
             np.testing.assert_allclose(info["final_info"]["return"], np.sum(rewards, axis=0), rtol=1e-5)
             assert info["final_info"]["contacts"].dtype == np.int32
+            for k in ("reward/reach", "reward/turn"):  # the last step's, in both
+                np.testing.assert_array_equal(info["final_info"][k], info[k])
+                assert info["final_info"][f"_{k}"].all()
             np.testing.assert_array_equal(info["return"], 0)
         else:
             assert "final_obs" not in info and not truncated.any()
@@ -160,6 +168,7 @@ def test_gymnasium_env_checker_on_the_single_env():
     for t in range(1, h + 1):
         _, reward, terminated, truncated, info = env.step(env.action_space.sample())
         assert isinstance(reward, float) and not terminated and truncated == (t == h)
+        assert reward == pytest.approx(1.0 if info["success"] else info["reward/reach"] + info["reward/turn"])
     with pytest.raises(RuntimeError, match="call reset"):
         env.step(env.action_space.sample())
 

@@ -266,21 +266,21 @@ class Checkpoints:
 
         `template`: the state's structure with arrays or ShapeDtypeStructs as leaves, e.g.
         ``jax.eval_shape(trainer.init, key)``; static fields (configs) come from it. A saved
-        replay of another size than the template's (a resume that changed --steps) is resized
+        replay of another size than the template's (a resume that changed agent.num_train_steps) is resized
         in place when its written slots fit, else CheckpointError.
         """
         step = self._step(step)
         saved, want = self._saved_replay_slots(step), _replay_slots(template)
         if saved is None or want is None or saved == want:
             return self._restore_state(template, step)
-        # The run's --steps changed, and with it the replay's size (vtjax.train.replay_slots).
+        # The run's agent.num_train_steps changed, and with it the replay's size (vtjax.train.replay_slots).
         state, meta = self._restore_state(template.replace(buffer=_with_slots(template.buffer, saved)), step)
         written = int(np.max(state.buffer.written))
         if written >= min(saved, want):
             raise CheckpointError(
                 f"checkpoint step {step} in {self.directory} has a replay of {saved} slots per env, {written} "
                 f"of them written; this run's replay has {want}, which cannot hold them in place: resume with "
-                f"--steps at least as large as the run was started with")
+                f"agent.num_train_steps at least as large as the run was started with")
         return state.replace(buffer=replay.resize(state.buffer, want)), meta
 
     def _restore_state(self, template, step: int) -> tuple[Any, dict]:

@@ -19,8 +19,10 @@ marks only a physics state that went non-finite (its reward is 0 and it must not
 
 Per-env info (each key with its `_key` mask, as Gymnasium's vector envs lay them out):
 `success` (this step), `contact` (a tactile pad touches), and the ongoing episode's `return`,
-`success_any` and `contacts` (steps with contact); `final_info` holds the same keys for the
-episode that just finished.
+`success_any` and `contacts` (steps with contact), and `reward/<term>` for each of the task's
+reward terms (`env.reward_terms`): the step's, behind the step's reward (before its success
+override), so on a step that ends an episode they are that last step's, as the reward is;
+`final_info` holds the same keys for the episode that just finished.
 """
 
 from __future__ import annotations
@@ -45,6 +47,11 @@ CONTROL_HZ = 20
 GYM_IDS: dict[str, str] = {"tactile_reach": "vtjax/TactileReach-v0", "door": "vtjax/Door-v0",
                            "tactile_lift": "vtjax/TactileLift-v0"}
 INFO_KEYS: tuple[str, ...] = ("success", "contact", "return", "success_any", "contacts")
+
+
+def _terms(metrics: dict) -> dict[str, np.ndarray]:
+    """The reward terms among a state's metrics (`reward/<term>`), as float32."""
+    return {k: np.asarray(v, np.float32) for k, v in metrics.items() if k.startswith("reward/")}
 
 
 def observation_space(env: vtjax.Env) -> spaces.Dict:
@@ -179,10 +186,10 @@ class VtjaxVectorEnv(VectorEnv):
         m, inf = jax.device_get((state.metrics, {"contact": state.info["contact"]}))
         info = {"success": (m["success"] > 0) & ~done, "contact": inf["contact"].astype(bool),
                 "return": m["return"].astype(np.float32), "success_any": m["success_any"] > 0,
-                "contacts": m["contacts"].astype(np.int32)}
+                "contacts": m["contacts"].astype(np.int32), **_terms(m)}
         ones = np.ones(self.num_envs, bool)
         out = {}
-        for k in INFO_KEYS:
+        for k in info:
             out[k], out[f"_{k}"] = info[k], ones.copy()
         return out
 
@@ -227,8 +234,8 @@ class VtjaxVectorEnv(VectorEnv):
                                     "contacts": state.metrics["episode_contacts"]})
             final_info = {"success": final["success"] > 0, "contact": final["contact"].astype(bool),
                           "return": final["return"].astype(np.float32), "success_any": final["success_any"] > 0,
-                          "contacts": final["contacts"].astype(np.int32)}
-            for k in INFO_KEYS:
+                          "contacts": final["contacts"].astype(np.int32), **_terms(jax.device_get(state.metrics))}
+            for k in list(final_info):
                 final_info[k] = np.where(done, final_info[k], np.zeros_like(final_info[k]))
                 final_info[f"_{k}"] = done.copy()
             final_batch = self._obs(state.info["final_obs"])
@@ -278,7 +285,8 @@ class VtjaxEnv(gym.Env):
     def _info(self, state) -> dict:
         m, contact = jax.device_get((state.metrics, state.info["contact"]))
         return {"success": bool(m["success"] > 0), "contact": bool(contact), "return": np.float32(m["return"]),
-                "success_any": bool(m["success_any"] > 0), "contacts": np.int32(m["contacts"])}
+                "success_any": bool(m["success_any"] > 0), "contacts": np.int32(m["contacts"]),
+                **{k: np.float32(v) for k, v in _terms(m).items()}}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """A fresh episode; `seed` gives the key `jax.random.key(seed)`, None a draw from `np_random`."""

@@ -680,7 +680,7 @@ def check_memory(template, cfg: TrainConfig, device=None) -> dict:
                 f"{est['per_transition']:,} bytes per transition x {est['capacity']:,} transitions, "
                 f"replay_capacity={cfg.agent.replay_capacity}), {needed:,} bytes ({gb(needed)}) with the rest of the "
                 f"train state and evaluation, but {available:,} bytes ({gb(available)}) are available in {source}; "
-                f"lower --set replay_capacity (about {fit:,} fit) or --image-size")
+                f"lower agent.replay_capacity (about {fit:,} fit) or image_size")
         raise UsageError(f"the train state does not fit in memory: it needs {needed:,} bytes ({gb(needed)}), but "
                          f"{available:,} bytes ({gb(available)}) are available in {source}")
     return est
@@ -736,18 +736,23 @@ def new_record(cfg: TrainConfig, seeds, opts: RunOptions, preset: str | None, tb
             "command": opts.command, "created": _now(), "resumed": []}
 
 
+class RunFolderExists(UsageError):
+    """The folder a new run was to write holds files already: each caller names its own way out
+    (run.py: --resume or another --out)."""
+
+
 def check_new_folder(out: pathlib.Path) -> None:
     """UsageError unless `out` can become a new run folder (absent or an empty folder, under a
-    writable folder)."""
+    writable folder); RunFolderExists if it holds files."""
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise UsageError(f"run folder {out} already exists; pass --resume to continue it, or another --out")
+        raise RunFolderExists(f"run folder {out} already exists and is not empty")
     parent = out.absolute()
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir():
-        raise UsageError(f"--out {out}: {parent} is a file, not a folder")
+        raise UsageError(f"run folder {out}: {parent} is a file, not a folder")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise UsageError(f"--out {out}: cannot create folders in {parent} (permission denied)")
+        raise UsageError(f"run folder {out}: cannot create folders in {parent} (permission denied)")
 
 
 def read_resume_record(out: pathlib.Path) -> dict:
@@ -755,8 +760,8 @@ def read_resume_record(out: pathlib.Path) -> dict:
     try:
         record = ckpt.read_run_config(out)
     except ckpt.CheckpointError as e:
-        raise UsageError(f"--resume: {e}") from None
-    where = f"--resume: {out / ckpt.CONFIG_FILE}"
+        raise UsageError(f"cannot resume: {e}") from None
+    where = f"cannot resume: {out / ckpt.CONFIG_FILE}"
     seeds = record.get("seeds")
     if seeds is not None and (not isinstance(seeds, list) or not seeds
                               or not all(is_int(s, 0, INT32_MAX) for s in seeds) or len(set(seeds)) != len(seeds)):
@@ -781,7 +786,7 @@ def _saved_config(out: pathlib.Path, record: dict) -> TrainConfig:
     try:
         return ckpt.config_from_dict(record["config"])
     except (ValueError, TypeError) as e:
-        raise UsageError(f"--resume: {out / ckpt.CONFIG_FILE}: {e}") from None
+        raise UsageError(f"cannot resume: {out / ckpt.CONFIG_FILE}: {e}") from None
 
 
 def check_resume(out: pathlib.Path, record: dict, cfg: TrainConfig, seeds=None) -> tuple[int, ...]:
@@ -798,37 +803,38 @@ def check_resume(out: pathlib.Path, record: dict, cfg: TrainConfig, seeds=None) 
                 if f.name not in RESUMABLE and getattr(cfg.agent, f.name) != getattr(saved_cfg.agent, f.name)]
     saved_seeds = tuple(record.get("seeds") or (saved_cfg.seed,))
     if saved_cfg.seed != saved_seeds[0]:
-        raise UsageError(f"--resume: {out / ckpt.CONFIG_FILE} is inconsistent: its config's seed is {saved_cfg.seed}, "
+        raise UsageError(f"cannot resume: {out / ckpt.CONFIG_FILE} is inconsistent: its config's seed is {saved_cfg.seed}, "
                          f"its seeds {list(saved_seeds)} (the config's seed is the first)")
     if seeds is not None and tuple(seeds) != saved_seeds:
         changed.append(f"seeds: {list(saved_seeds)} -> {list(seeds)}")
     if changed:
-        raise UsageError(f"--resume continues {out} with its saved config; only --steps may change, but these "
+        raise UsageError(f"a resume continues {out} with its saved config; only agent.num_train_steps (the steps) "
+                         f"may change, but these "
                          f"differ: {'; '.join(changed)}")
     dirs = [seed_dir(out, s) for s in saved_seeds]
     fresh = (f"the run stopped before its first checkpoint, so there is nothing to resume: start it again with "
-             f"another --out (or delete {out})")
+             f"another folder (or delete {out})")
     any_ckpt = False
     for seed, d in zip(saved_seeds, dirs):
         if not (d / ckpt.CHECKPOINT_DIR).is_dir():
             if len(dirs) == 1:
-                raise UsageError(f"--resume: no checkpoint in {d / ckpt.CHECKPOINT_DIR}; {fresh}")
+                raise UsageError(f"cannot resume: no checkpoint in {d / ckpt.CHECKPOINT_DIR}; {fresh}")
             continue
         try:
             with ckpt.Checkpoints(d / ckpt.CHECKPOINT_DIR, create=False) as c:
                 if c.latest_step() is None:
                     if len(dirs) == 1:
-                        raise UsageError(f"--resume: no complete checkpoint in {c.directory}; {fresh}")
+                        raise UsageError(f"cannot resume: no complete checkpoint in {c.directory}; {fresh}")
                     continue
                 meta = c.check()
                 if meta.get("seed", seed) != seed:
-                    raise UsageError(f"--resume: the checkpoint in {c.directory} is of seed {meta.get('seed')!r}, "
+                    raise UsageError(f"cannot resume: the checkpoint in {c.directory} is of seed {meta.get('seed')!r}, "
                                      f"the folder's seed is {seed}")
                 any_ckpt = True
         except ckpt.CheckpointError as e:
-            raise UsageError(f"--resume: {e}") from None
+            raise UsageError(f"cannot resume: {e}") from None
     if not any_ckpt:
-        raise UsageError(f"--resume: no checkpoint in any seed folder of {out}; {fresh}")
+        raise UsageError(f"cannot resume: no checkpoint in any seed folder of {out}; {fresh}")
     return saved_seeds
 
 
@@ -851,8 +857,8 @@ def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None
     opts = opts or RunOptions(checkpoint_every=cfg.eval_every, keep=3, command=[])
     stop = stop or StopFlag()
     if opts.videos > cfg.eval_episodes:
-        raise UsageError(f"--videos {opts.videos}: at most --eval-episodes ({cfg.eval_episodes}) episodes of the "
-                         "final evaluation can be recorded")
+        raise UsageError(f"videos ({opts.videos}) must be at most eval_episodes ({cfg.eval_episodes}): only the "
+                         "final evaluation's episodes are recorded")
     t0 = time.perf_counter()
     try:
         trainer = make_train(cfg)
@@ -918,7 +924,7 @@ def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None
                                         resume={s: resumed[s] for s in group}, multi=multi, position=position,
                                         on_start=on_start, template=template, stop=stop))
             except ckpt.CheckpointError as e:
-                raise UsageError(f"--resume: {e}") from None
+                raise UsageError(f"cannot resume: {e}") from None
     except Stopped as e:
         e.out, e.written = out, top_written
         raise

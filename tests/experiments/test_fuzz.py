@@ -491,7 +491,7 @@ def test_fuzzed_checkpoint_corruption_is_refused_or_harmless(fake, fake_runs, re
     TRIED["checkpoint corruption"] += 1
     if rc == 2:
         lines = [x for x in err.splitlines() if x.strip()]
-        assert len(lines) == 1 and lines[0].startswith("run.py: error: --resume"), err
+        assert len(lines) == 1 and lines[0].startswith("run.py: error: cannot resume"), err
         assert support.snapshot(folder) == before
         OUTCOMES["refused"] += 1
         return
@@ -605,7 +605,7 @@ def test_fuzzed_run_folder_configs_are_refused_untouched(fake, fake_runs, capsys
 def test_resume_of_another_tasks_folder_with_this_task_is_refused(fake, fake_runs, capsys, tmp_path):
     folder = _copy(fake_runs / "door", tmp_path)
     line = assert_refused(["--resume", str(folder), "--task", "tactile_reach"], capsys, folder, where="other task")
-    assert "only --steps may change" in line and "task: 'door' -> 'tactile_reach'" in line
+    assert "only agent.num_train_steps (the steps) may change" in line and "task: 'door' -> 'tactile_reach'" in line
 
 
 def test_checkpoints_of_another_task_under_this_runs_config_are_refused(fake, fake_runs, capsys, tmp_path):

@@ -17,6 +17,19 @@ def test_bad_steps_are_refused(tmp_path):
     assert not (tmp_path / "q").exists()
 
 
+def test_a_used_or_unusable_folder_is_refused_before_anything_is_written(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "config.json").write_text("{}")
+    rc, _, err = call(quickstart.main, ["--out", tmp_path])
+    assert rc == 2 and "already exists and is not empty (from an earlier quickstart): pass another --out" in err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["config.json", "run"]
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    rc, _, err = call(quickstart.main, ["--out", afile])
+    assert rc == 2 and f"{afile} is a file, not a folder" in err and "Traceback" not in err
+    assert afile.read_text() == "x"
+
+
 @pytest.mark.slow  # its own env, renderer and trainer programs: ~5 minutes of compilation on 2 cores
 def test_quickstart_renders_trains_and_evaluates(tmp_path):
     rc, out, err = call(quickstart.main, ["--steps", "500", "--out", tmp_path])

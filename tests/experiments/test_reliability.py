@@ -414,7 +414,7 @@ def test_a_replay_that_does_not_fit_is_refused_before_anything_is_built(capsys, 
     (line,) = [x for x in err.splitlines() if x.strip()]
     assert line.startswith("run.py: error: the replay does not fit in memory: it needs ")
     assert "bytes per transition x 2,000,000,000 transitions" in line and "MemAvailable" in line
-    assert "are available in host RAM" in line and "lower --set replay_capacity" in line
+    assert "are available in host RAM" in line and "lower agent.replay_capacity" in line
     assert not out.exists() and time.perf_counter() - t0 < 300
 
 

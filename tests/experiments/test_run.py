@@ -333,7 +333,7 @@ def test_run_writes_gifs_of_the_final_evaluation(tiny_run):
 
 
 @pytest.mark.parametrize("argv, fragments", [
-    (["--videos", "3"], ["--videos 3", "--eval-episodes (2)"]),
+    (["--videos", "3"], ["videos (3) must be at most eval_episodes (2)"]),
     (["--videos", "-1"], ["--videos", "non-negative"]),
 ])
 def test_bad_videos_count_is_refused(argv, fragments, capsys, tmp_path):
@@ -372,8 +372,8 @@ def test_load_agent_restores_the_newest_agent(tiny_run):
 
 def test_resume_with_another_config_is_refused_untouched(tiny_run, capsys):
     folder, _ = tiny_run
-    assert_usage_error(["--resume", str(folder), "--horizon", "20"], capsys, "only --steps may change",
-                       "horizon: 10 -> 20", folder=folder)
+    assert_usage_error(["--resume", str(folder), "--horizon", "20"], capsys,
+                       "only agent.num_train_steps (the steps) may change", "horizon: 10 -> 20", folder=folder)
     assert_usage_error(["--resume", str(folder), "--set", "lr=1"], capsys, "lr: 0.0001 -> 1.0", folder=folder)
 
 
