@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from vtjax.render.raycast import DEFAULT_RAY_CHUNK, cast, cone_may_hit, map_chunks
+from vtjax.render.raycast import DEFAULT_RAY_CHUNK, cast, cone_may_hit, map_chunks, rotate
 from vtjax.render.scene import Scene, effective_rgba
 
 LIGHT_SPOT = int(mujoco.mjtLightType.mjLIGHT_SPOT)
@@ -183,8 +183,8 @@ def light_world(lights: Lights, params: VisualParams, xpos, xmat):
     ``xpos[nbody, 3]``, ``xmat[nbody, 3, 3]`` are body poses (``data.xpos``, ``data.xmat``).
     """
     xmat = jnp.reshape(jnp.asarray(xmat, jnp.float32), (-1, 3, 3))[lights.bodyid]
-    pos = jnp.asarray(xpos, jnp.float32)[lights.bodyid] + jnp.einsum("lij,lj->li", xmat, params.light_pos)
-    direction = jnp.einsum("lij,lj->li", xmat, params.light_dir)
+    pos = jnp.asarray(xpos, jnp.float32)[lights.bodyid] + rotate(xmat, params.light_pos)
+    direction = rotate(xmat, params.light_dir)
     direction = direction / jnp.maximum(jnp.linalg.norm(direction, axis=-1, keepdims=True), 1e-12)
     return pos, direction
 
@@ -278,7 +278,7 @@ def render_camera(scene: Scene, lights: Lights, params: VisualParams, geom_xpos,
         color = jnp.where(found[:, None], color, params.background_rgb[None])
         return jnp.round(jnp.clip(color, 0.0, 1.0) * 255.0).astype(jnp.uint8), hit.dist_m, hit.geom_id
 
-    dirs = d_cam @ cam_mat.T
+    dirs = rotate(cam_mat, d_cam)
     # Shading runs inside the chunks too, so no full-image temporaries are built.
     if tile is None:
         rgb, dist_m, geom_id = map_chunks(trace, ray_chunk or d_cam.shape[0], dirs)

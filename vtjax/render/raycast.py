@@ -51,6 +51,14 @@ class Hit:
     normal: jnp.ndarray
 
 
+def rotate(m, v, transpose: bool = False):
+    """``m @ v`` (``m^T @ v`` with ``transpose``) over the last axes, broadcasting the rest:
+    m ``[..., 3, 3]``, v ``[..., 3]``. Three multiply-adds, because XLA CPU runs a contraction
+    of 3 as a dot kernel of its own, where these fuse into the elementwise work around them."""
+    cols = [m[..., j, :] if transpose else m[..., :, j] for j in range(3)]
+    return cols[0] * v[..., 0:1] + cols[1] * v[..., 1:2] + cols[2] * v[..., 2:3]
+
+
 def _safe(x):
     """x with |x| >= _EPS, keeping its sign (0 counts as positive)."""
     return jnp.where(jnp.abs(x) < _EPS, jnp.where(x < 0, -_EPS, _EPS), x)
@@ -284,7 +292,10 @@ def cone_may_hit(scene: Scene, geom_xpos, origin, dirs):
     def angle(u, v):  # atan2 keeps small angles accurate where arccos of a dot would not
         return jnp.arctan2(jnp.linalg.norm(jnp.cross(u, v), axis=-1), jnp.sum(u * v, -1))
 
-    half = jnp.max(angle(axis[None], dirs))
+    # The widest ray from one arccos of the smallest dot, not an atan2 per ray: its float32
+    # error stays under sqrt(2 * 2e-7) = 6e-4 rad, inside the 1e-3 rad margin below.
+    cos_half = jnp.min(dirs[:, 0] * axis[0] + dirs[:, 1] * axis[1] + dirs[:, 2] * axis[2])
+    half = jnp.arccos(jnp.clip(cos_half, -1.0, 1.0))
     v = geom_xpos - origin
     dist = jnp.linalg.norm(v, axis=-1)
     r = scene.geom_rbound * (1.0 + 1e-4) + 1e-6
@@ -354,10 +365,10 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
             normals, offsets = scene.mesh_normals[mesh_rows], scene.mesh_offsets[mesh_rows]
         # Rays into each geom's frame: x_local = R^T (x - p).
         if shared:  # [1, G, 3], broadcast against the rays
-            o_l = jnp.einsum("gji,gj->gi", mat, origins[None, :] - pos)[None]
+            o_l = rotate(mat, origins[None, :] - pos, transpose=True)[None]
         else:
-            o_l = jnp.einsum("gji,ngj->ngi", mat, origins[:, None, :] - pos[None])
-        d_l = jnp.einsum("gji,nj->ngi", mat, dirs)
+            o_l = rotate(mat[None], origins[:, None, :] - pos[None], transpose=True)
+        d_l = rotate(mat[None], dirs[:, None, :], transpose=True)
         if geom_type == MESH:
             t = distance(*_interval_polytope(o_l, d_l, normals[None], offsets[None]))
         else:
@@ -375,7 +386,7 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
             n_l = _normal_polytope(p_l, normals[k], offsets[k])
         else:
             n_l = _NORMAL[geom_type](p_l, size[k])
-        n_w = jnp.einsum("nij,nj->ni", mat[k], n_l)
+        n_w = rotate(mat[k], n_l)
         return t_k, ids_arr[k], n_w
 
     def no_hit():

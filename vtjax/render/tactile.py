@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from vtjax.render.raycast import DEFAULT_RAY_CHUNK, cast, sphere_may_hit
+from vtjax.render.raycast import DEFAULT_RAY_CHUNK, cast, rotate, sphere_may_hit
 from vtjax.render.scene import SUPPORTED_TYPES, Scene, collision_geoms, scene_from_model
 
 DEFAULT_RESOLUTION = 84
@@ -127,7 +127,7 @@ def pad_rays(sensor: TactileSensor, pad_xpos, pad_xmat):
     y = ay - (jnp.arange(res, dtype=jnp.float32) + 0.5) * (2.0 * ay / res)
     xx, yy = jnp.meshgrid(x, y)
     local = jnp.stack([xx, yy, jnp.full_like(xx, -az)], axis=-1).reshape(-1, 3)
-    origins = pad_xpos + local @ pad_xmat.T
+    origins = pad_xpos + rotate(pad_xmat, local)
     dirs = jnp.broadcast_to(pad_xmat[:, 2], origins.shape)
     return origins, dirs
 
