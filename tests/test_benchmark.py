@@ -179,7 +179,8 @@ def test_flags():
 
 def test_robosuite_script_starts_without_vtjax(tmp_path):
     # It runs in robosuite's venv: its imports, the shared hostmem included, need no vtjax or jax.
-    code = ("import sys; sys.modules['vtjax'] = sys.modules['jax'] = None; sys.argv = ['robosuite_bench.py', '--help']; "
+    code = ("import sys; sys.modules['vtjax'] = sys.modules['jax'] = None; "
+            "sys.argv = ['robosuite_bench.py', '--help']; "
             f"sys.path.insert(0, {str(ROOT / 'experiments')!r}); import runpy; "
             f"runpy.run_path({str(ROOT / 'experiments' / 'robosuite_bench.py')!r}, run_name='__main__')")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=tmp_path)

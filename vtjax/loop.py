@@ -803,14 +803,13 @@ def check_resume(out: pathlib.Path, record: dict, cfg: TrainConfig, seeds=None) 
                 if f.name not in RESUMABLE and getattr(cfg.agent, f.name) != getattr(saved_cfg.agent, f.name)]
     saved_seeds = tuple(record.get("seeds") or (saved_cfg.seed,))
     if saved_cfg.seed != saved_seeds[0]:
-        raise UsageError(f"cannot resume: {out / ckpt.CONFIG_FILE} is inconsistent: its config's seed is {saved_cfg.seed}, "
-                         f"its seeds {list(saved_seeds)} (the config's seed is the first)")
+        raise UsageError(f"cannot resume: {out / ckpt.CONFIG_FILE} is inconsistent: its config's seed is "
+                         f"{saved_cfg.seed}, its seeds {list(saved_seeds)} (the config's seed is the first)")
     if seeds is not None and tuple(seeds) != saved_seeds:
         changed.append(f"seeds: {list(saved_seeds)} -> {list(seeds)}")
     if changed:
         raise UsageError(f"a resume continues {out} with its saved config; only agent.num_train_steps (the steps) "
-                         f"may change, but these "
-                         f"differ: {'; '.join(changed)}")
+                         f"may change, but these differ: {'; '.join(changed)}")
     dirs = [seed_dir(out, s) for s in saved_seeds]
     fresh = (f"the run stopped before its first checkpoint, so there is nothing to resume: start it again with "
              f"another folder (or delete {out})")
