@@ -1,6 +1,7 @@
 """Ray-primitive intersection against mjx.ray, analytic cylinder ground truth and ray marching."""
 
 import copy
+import types
 
 import jax
 import jax.numpy as jnp
@@ -324,3 +325,40 @@ def test_each_env_casts_only_the_geoms_it_may_hit(prim_model, prim_data):
         np.testing.assert_array_equal(np.asarray(packed.geom_id[i]), np.asarray(dense.geom_id))
         np.testing.assert_allclose(np.asarray(packed.dist_m[i]), np.asarray(dense.dist_m), rtol=1e-6)
     assert np.all(np.asarray(packed.geom_id[0]) == -1) and len(set(np.asarray(packed.geom_id[3]).tolist())) > 3
+
+
+def test_rotate_equals_matrix_products():
+    rng = np.random.default_rng(0)
+    m, v = rng.normal(size=(4, 1, 3, 3)).astype(np.float32), rng.normal(size=(5, 3)).astype(np.float32)
+    np.testing.assert_allclose(R.rotate(m, v), np.einsum("gnij,nj->gni", m, v), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(R.rotate(m, v, transpose=True), np.einsum("gnji,nj->gni", m, v), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("side", [1, 2, 12])
+def test_cone_may_hit_never_drops_a_sphere_a_ray_reaches(side):
+    """Against float64 ray-sphere tests: spheres placed around the edge of a tile's cone
+    (random tile orientation, 84 px / 45 degree pixels), where the bound's rounding matters."""
+    rng = np.random.default_rng(side)
+    pix = np.deg2rad(45.0) / 84
+    u = (np.arange(side) - (side - 1) / 2) * pix
+    dirs = np.stack(np.broadcast_arrays(*np.meshgrid(u, u), -1.0), -1).reshape(-1, 3)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    dirs = dirs @ q.T
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    axis = dirs.sum(0) / np.linalg.norm(dirs.sum(0))
+    half = np.max(np.arccos(np.clip(dirs @ axis, -1, 1)))
+    n = 4000
+    dist, radius = rng.uniform(0.2, 2.0, n), rng.uniform(1e-4, 0.05, n)
+    # Centre directions at the cone's edge: the half-angle plus the sphere's angular radius, +-2 mrad.
+    ang = half + np.arcsin(radius / dist) + rng.uniform(-2e-3, 2e-3, n)
+    perp = np.cross(axis, rng.normal(size=(n, 3)))
+    perp /= np.linalg.norm(perp, axis=1, keepdims=True)
+    centers = dist[:, None] * (np.cos(ang)[:, None] * axis + np.sin(ang)[:, None] * perp)
+    t = np.maximum(centers @ dirs.T, 0.0)  # [n, rays]: closest approach along each ray
+    gap = np.linalg.norm(centers[:, None, :] - t[..., None] * dirs[None], axis=-1)
+    reached = np.any(gap <= radius[:, None], axis=1)
+    scene = types.SimpleNamespace(geom_rbound=jnp.asarray(radius, jnp.float32))
+    may = np.asarray(jax.jit(lambda c, d: R.cone_may_hit(scene, c, jnp.zeros(3), d))(
+        jnp.asarray(centers, jnp.float32), jnp.asarray(dirs, jnp.float32)))
+    assert reached.any() and not may.all()  # both sides of the edge are sampled
+    np.testing.assert_array_equal(may[reached], True)
