@@ -234,7 +234,8 @@ class VtjaxVectorEnv(VectorEnv):
                                     "contacts": state.metrics["episode_contacts"]})
             final_info = {"success": final["success"] > 0, "contact": final["contact"].astype(bool),
                           "return": final["return"].astype(np.float32), "success_any": final["success_any"] > 0,
-                          "contacts": final["contacts"].astype(np.int32), **_terms(jax.device_get(state.metrics))}
+                          "contacts": final["contacts"].astype(np.int32),
+                          **{k: v for k, v in info.items() if k.startswith("reward/")}}  # fetched once, above
             for k in list(final_info):
                 final_info[k] = np.where(done, final_info[k], np.zeros_like(final_info[k]))
                 final_info[f"_{k}"] = done.copy()
