@@ -9,6 +9,7 @@ Writes into --out (default: the single PATH given, else the current folder):
   (the mean over its seeds, on the steps all its seeds reached) with a band: min-max over
   seeds (--band minmax, the default) or mean ± std over seeds (--band std); a run of one seed
   gets ± std over its evaluation episodes. The paper's Table I training number of the run's column is a dashed line.
+- success_curves_<task>.png: the evaluations' success rate over agent steps, the same lines and bands.
 - contacts_<task>.png (Fig. 4): tactile contact steps per training episode over agent steps
   (chunks in which an episode ended), same bands.
 - robustness_<task>.png (Fig. 6 and 7): for runs with a protocol evaluation (evaluation.json of
@@ -74,7 +75,8 @@ def _aggregate(xs: list, ys: list, band: str, spread: list | None = None):
 
 
 def learning_curves(runs: list[Run], out: pathlib.Path, band: str, dpi: int, kind: str) -> list[pathlib.Path]:
-    """kind "return" (Fig. 5) or "contacts" (Fig. 4); one PNG per task with any curve."""
+    """kind "return" (Fig. 5), "success" (the evaluations' success rate) or "contacts" (Fig. 4);
+    one PNG per task with any curve."""
     written = []
     for task in sorted({r.task for r in runs}):
         fig, ax = plt.subplots(figsize=(6.4, 4.0))
@@ -85,6 +87,9 @@ def learning_curves(runs: list[Run], out: pathlib.Path, band: str, dpi: int, kin
                 curves = [c for c in curves if c.eval_steps]
                 xs, ys, sp = [c.eval_steps for c in curves], [c.eval_return for c in curves], \
                     [c.eval_return_std for c in curves]
+            elif kind == "success":
+                curves = [c for c in curves if c.eval_steps and None not in c.eval_success]
+                xs, ys, sp = [c.eval_steps for c in curves], [c.eval_success for c in curves], None
             else:
                 curves = [c for c in curves if c.train_steps]
                 xs, ys, sp = [c.train_steps for c in curves], [c.train_contacts for c in curves], None
@@ -109,6 +114,9 @@ def learning_curves(runs: list[Run], out: pathlib.Path, band: str, dpi: int, kin
         if kind == "return":
             ax.set(xlabel="agent steps", ylabel="evaluation return", title=f"{TASK_LABELS.get(task, task)}: "
                    f"evaluation return\n(mean, {band_text}; dashed: paper at 500k)")
+        elif kind == "success":
+            ax.set(xlabel="agent steps", ylabel="evaluation success rate", ylim=(-0.03, 1.03),
+                   title=f"{TASK_LABELS.get(task, task)}: evaluation success rate\n(mean, {band_text})")
         else:
             ax.set(xlabel="agent steps", ylabel="tactile contact steps per episode",
                    title=f"{TASK_LABELS.get(task, task)}: tactile contacts per training episode\n({band_text})")
@@ -116,7 +124,8 @@ def learning_curves(runs: list[Run], out: pathlib.Path, band: str, dpi: int, kin
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        path = out / f"{'learning_curves' if kind == 'return' else 'contacts'}_{task}.png"
+        name = {"return": "learning_curves", "success": "success_curves", "contacts": "contacts"}[kind]
+        path = out / f"{name}_{task}.png"
         _save(fig, path, dpi)
         written.append(path)
     return written
@@ -185,6 +194,7 @@ def _run(argv) -> int:
         raise UsageError(f"--out {out} is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     written = learning_curves(runs, out, args.band, args.dpi, "return")
+    written += learning_curves(runs, out, args.band, args.dpi, "success")
     written += learning_curves(runs, out, args.band, args.dpi, "contacts")
     written += robustness(runs, out, args.dpi)
     for path in written:

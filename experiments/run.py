@@ -37,7 +37,7 @@ import vtjax  # sets CPU XLA flags before jax starts
 
 from vtjax import checkpoint as ckpt
 from vtjax import loop
-from vtjax.agents.config import SENSORS, TRAIN_DR, VARIANTS
+from vtjax.agents.config import DEFAULT_SENSORS, SENSORS, TRAIN_DR, VARIANTS
 from vtjax.train import INT32_MAX, MULTI_SEED_LAYOUTS, TrainConfig, check_config
 
 from vtjax.cli import (AGENT_TYPES, TRAIN_SETTABLE, TRAIN_TYPES, Parser, UsageError, count,
@@ -123,7 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agent", choices=tuple(VARIANTS), metavar="VARIANT",
                    help=f"agent variant, one of {', '.join(VARIANTS)} (default: {a.variant})")
     p.add_argument("--sensors", type=_sensors,
-                   help=f"comma list of {', '.join(SENSORS)} (default: {','.join(d.sensors)})")
+                   help=f"comma list of {', '.join(SENSORS)} (default: {','.join(d.sensors)}; "
+                        f"{','.join(DEFAULT_SENSORS['state'])} for state_drqv2)")
     p.add_argument("--dr", choices=DR_CHOICES,
                    help="domain randomisation of the training env, overriding the variant's train_dr "
                         "(default: the variant's; none for all but mp_drqv2_dr_*); evaluation is always without")
@@ -274,6 +275,8 @@ def resolve_config(args, base: dict | None = None) -> TrainConfig:
             train.update({k: ckpt.coerce(v, TRAIN_TYPES[k], k) for k, v in layer["train"].items()})
         except ValueError as e:
             raise UsageError(f"{where}: {e}") from None
+    # A variant's own kind of sensors where no layer names any (state agents: proprio + object).
+    train.setdefault("sensors", DEFAULT_SENSORS[agent.observation])
     try:
         cfg = TrainConfig(agent=agent, **train)
         check_config(cfg)

@@ -95,7 +95,8 @@ SHARED_GROUPS = {
     "tiny-runs": ("tests/experiments/test_run.py", "tests/experiments/test_evaluate.py",
                   "tests/experiments/test_table1.py", "tests/experiments/test_plots.py"),
     "env-programs": ("tests/envs/test_base.py", "tests/envs/test_scripted.py", "tests/envs/test_dr.py",
-                     "tests/envs/test_osc.py", "tests/envs/test_tasks.py"),
+                     "tests/envs/test_osc.py", "tests/envs/test_tasks.py",
+                     "tests/envs/test_object_state.py"),
 }
 _GROUP_OF = {path: name for name, paths in SHARED_GROUPS.items() for path in paths}
 

@@ -44,6 +44,20 @@ def test_interface_pixels_layout():
     assert size == {"state": (18,), "pixels/camera": (16, 16, 3), "pixels/tactile": (16, 16, 2)}
 
 
+def test_vector_sensors_are_one_flat_state():
+    """proprio and object state concatenated, proprio first, flat without images and under
+    "state" with them (TactileLift: 18 proprio + 10 object)."""
+    env = vpg.make("tactile_lift", sensors=("proprio", "object"))
+    assert env.observation_size == 28
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    assert state.obs.shape == (28,) and state.obs.dtype == jnp.float32
+    assert vpg.make("door", sensors=("object",)).observation_size == 14
+    pixels = vpg.make("tactile_lift", sensors=("camera", "proprio", "object"), image_size=16).observation_size
+    assert pixels == {"state": (28,), "pixels/camera": (16, 16, 3)}
+    obs = {"proprio": jnp.arange(3.0), "object": jnp.arange(3.0, 5.0)}
+    np.testing.assert_array_equal(env._obs(obs), np.arange(5.0))
+
+
 def test_unknown_task_is_refused():
     with pytest.raises(ValueError, match="valid tasks"):
         vpg.make("drawer")

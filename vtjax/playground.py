@@ -17,8 +17,9 @@ trainer's `episode_length` (Brax's EpisodeWrapper truncates there). `full_reset=
 every episode afresh (object placement, DR); Playground's default reuses each env's first
 state, so each env would replay one placement and one randomisation.
 
-Observations: proprio alone is a flat float32 vector (`observation_size` an int); with images,
-a dict {"state": proprio, "pixels/camera": float32[S, S, 3], "pixels/tactile": float32[S, S,
+Observations: the vector sensors alone (proprio, object, or both, concatenated in that order)
+are a flat float32 vector (`observation_size` an int); with images,
+a dict {"state": those vectors, "pixels/camera": float32[S, S, 3], "pixels/tactile": float32[S, S,
 pads]} scaled to [0, 1], the layout of Brax's vision PPO (`ppo.train(..., vision=True)`).
 `state.metrics` holds per-step `success` and `contact` (Brax sums them per episode).
 
@@ -35,6 +36,7 @@ import jax.numpy as jnp
 from flax import struct
 
 import vtjax
+from vtjax.agents.config import VECTOR_SENSORS
 from vtjax.envs import scenes
 
 try:
@@ -122,9 +124,11 @@ class PlaygroundEnv(_Base):
         return self.env.mjx_model
 
     def _obs(self, obs: dict):
-        if set(obs) == {"proprio"}:
-            return obs["proprio"]
-        out = {"state": obs["proprio"]} if "proprio" in obs else {}
+        vectors = [obs[name] for name in VECTOR_SENSORS if name in obs]
+        state = jnp.concatenate(vectors) if vectors else None
+        if set(obs) <= set(VECTOR_SENSORS):
+            return state
+        out = {"state": state} if vectors else {}
         for name in ("camera", "tactile"):
             if name in obs:
                 out[f"pixels/{name}"] = obs[name].astype(jnp.float32) / 255.0

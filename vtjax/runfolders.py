@@ -121,7 +121,7 @@ TASK_LABELS = {"tactile_reach": "TactileReach", "door": "Door", "tactile_lift": 
 
 def column_of(sensors, variant: str, train_dr) -> str | None:
     """The Table I column key of a run, or None."""
-    sensors = tuple(s for s in ("camera", "tactile", "proprio") if s in tuple(sensors))
+    sensors = tuple(s for s in ("camera", "tactile", "proprio", "object") if s in tuple(sensors))
     if variant in _DR_VARIANTS:
         if train_dr not in (None, _DR_VARIANTS[variant]):
             return None
@@ -165,6 +165,7 @@ class Curve:
     train_steps: list  # chunks in which some training episode ended
     train_contacts: list  # tactile contact steps per training episode (mean over the chunk's episodes)
     train_return: list
+    eval_success: list = dataclasses.field(default_factory=list)  # success rate, where the row has one
 
 
 @dataclasses.dataclass
@@ -260,6 +261,7 @@ class Run:
                 c.eval_return.append(ret)
                 c.eval_return_std.append(_num(r.get("eval_return_std")) or 0.0)
                 c.eval_contacts.append(_num(r.get("eval_contacts_mean")))
+                c.eval_success.append(_num(r.get("eval_success_rate")))
             episodes = _num(r.get("train_episodes"))
             contacts = _num(r.get("train_episode_contacts"))
             if episodes and contacts is not None:

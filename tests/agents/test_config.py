@@ -2,7 +2,7 @@ import dataclasses
 
 import pytest
 
-from vtjax.agents.config import VARIANTS, AgentConfig, make_config, validate
+from vtjax.agents.config import DEFAULT_SENSORS, VARIANTS, AgentConfig, make_config, validate
 
 VTP = ("camera", "tactile", "proprio")
 
@@ -31,6 +31,8 @@ def test_variants_carry_the_papers_names_and_differ_from_the_baseline_in_one_con
         "drtd3": {"nstep", "stddev_schedule"},
         "mp_drqv2_dr_dynamics": {"train_dr"},
         "mp_drqv2_dr_visual": {"train_dr"},
+        # The state agent: one concept (no images), with the sizes and schedule of a state-based run.
+        "state_drqv2": {"observation", "hidden_dim", "frame_stack", "lr", "stddev_schedule", "num_train_steps"},
     }
     assert all(c.variant == name for name, c in VARIANTS.items())
     assert (VARIANTS["mp_drqv2_dr_dynamics"].train_dr, VARIANTS["mp_drqv2_dr_visual"].train_dr) == ("dynamics", "visual")
@@ -42,9 +44,24 @@ def test_drtd3_has_one_step_returns_and_a_fixed_std():
     assert config.nstep == 1 and init_std == final_std > 0
 
 
-def test_every_variant_is_valid_with_camera_tactile_proprio():
+def test_every_pixel_variant_is_valid_with_camera_tactile_proprio():
     for config in VARIANTS.values():
-        validate(config, VTP)
+        if config.observation == "pixels":
+            validate(config, VTP)
+
+
+def test_state_agent_takes_vector_sensors_and_refuses_images():
+    config = VARIANTS["state_drqv2"]
+    assert DEFAULT_SENSORS[config.observation] == ("proprio", "object")
+    assert (config.hidden_dim, config.frame_stack, config.lr, config.stddev_schedule) == (256, 1, 3e-4, (1.0, 0.1, 50_000))
+    for sensors in (("proprio", "object"), ("object",), ("proprio",)):
+        validate(config, sensors)
+    with pytest.raises(ValueError, match=r"no image encoder; drop \['camera'\].*state sensors: proprio, object"):
+        validate(config, ("camera", "proprio", "object"))
+    with pytest.raises(ValueError, match="unknown observation 'depth'; valid: pixels, state"):
+        validate(dataclasses.replace(config, observation="depth"), ("proprio",))
+    with pytest.raises(ValueError, match="needs an image sensor.*use variant 'state_drqv2'"):
+        validate(make_config("mp_drqv2"), ("proprio", "object"))
 
 
 def test_make_config_applies_overrides():

@@ -25,7 +25,8 @@ def test_plots_of_an_evaluated_run(evaluated_run, tmp_path):
     rc, out, err = call(plots.main, [folder.parent, "--out", tmp_path / "fig"])
     assert rc == 0, err
     names = sorted(p.name for p in (tmp_path / "fig").iterdir())
-    assert names == ["contacts_tactile_reach.png", "learning_curves_tactile_reach.png", "robustness_tactile_reach.png"]
+    assert names == ["contacts_tactile_reach.png", "learning_curves_tactile_reach.png", "robustness_tactile_reach.png",
+                     "success_curves_tactile_reach.png"]
     for name in names:
         _png(tmp_path / "fig" / name)
     assert sorted(out.split()) == sorted(str(tmp_path / "fig" / n) for n in names)
@@ -47,6 +48,8 @@ def test_curves_average_seeds_on_shared_steps(finished_run):
     _, mean, lo, hi = plots._aggregate([c.eval_steps], [c.eval_return], "minmax", [c.eval_return_std])
     assert np.allclose(hi - mean, c.eval_return_std) and np.allclose(mean, c.eval_return)
     assert all(c.train_steps and all(v >= 0 for v in c.train_contacts) for c in curves)
+    # success rates per evaluation, read from the same rows as the returns
+    assert all(len(c.eval_success) == 2 and all(0 <= v <= 1 for v in c.eval_success) for c in curves)
 
 
 def test_plots_of_the_committed_results(tmp_path):
@@ -55,7 +58,8 @@ def test_plots_of_the_committed_results(tmp_path):
     rc, out, err = call(plots.main, [results, "--out", tmp_path])
     assert rc == 0, err
     names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == ["contacts_tactile_reach.png", "learning_curves_tactile_reach.png", "robustness_tactile_reach.png"]
+    assert names == ["contacts_tactile_reach.png", "learning_curves_tactile_reach.png", "robustness_tactile_reach.png",
+                     "success_curves_tactile_reach.png"]
     for p in tmp_path.iterdir():
         _png(p)
     assert snapshot(results) == before

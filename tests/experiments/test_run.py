@@ -87,6 +87,12 @@ def test_defaults_are_the_papers_main_run():
     assert (cfg.num_envs, cfg.eval_every, cfg.eval_episodes, cfg.image_size) == (1, 10_000, 5, 84)
 
 
+def test_state_agent_defaults_to_the_vector_sensors():
+    cfg = resolve("--agent", "state_drqv2", "--task", "door")
+    assert cfg.sensors == ("proprio", "object") and cfg.agent == VARIANTS["state_drqv2"] and cfg.steps == 300_000
+    assert resolve("--agent", "state_drqv2", "--sensors", "object").sensors == ("object",)
+
+
 def test_quick_preset_sets_its_fields_over_the_variant():
     cfg = resolve("--preset", "quick", "--agent", "drtd3")
     q = run.PRESETS["quick"]
@@ -138,7 +144,8 @@ def test_seeds_are_a_count_or_a_list(text, seeds):
     (["--preset", "nope"], ["--preset", "paper", "quick"]),
     (["--agent", "sp_drqv2", "--sensors", "camera,proprio"], ["singlepath", "needs both"]),
     (["--agent", "mp_drqv2_tac_gate", "--sensors", "camera,proprio"], ["tactile_gate", "tactile"]),
-    (["--sensors", "proprio"], ["image sensor"]),
+    (["--sensors", "proprio"], ["image sensor", "state_drqv2"]),
+    (["--agent", "state_drqv2", "--sensors", "camera,proprio"], ["no image encoder", "['camera']"]),
     (["--steps", "0"], ["--steps", "positive"]),
     (["--steps", "-3"], ["--steps", "positive"]),
     (["--steps", "many"], ["--steps", "positive integer"]),

@@ -15,7 +15,13 @@ import dataclasses
 FUSIONS = ("multipath", "singlepath")
 TRAIN_DR = (None, "dynamics", "visual")  # the `dr` names of vtjax.make
 IMAGE_SENSORS = ("camera", "tactile")
-SENSORS = ("camera", "tactile", "proprio")
+VECTOR_SENSORS = ("proprio", "object")
+SENSORS = ("camera", "tactile", "proprio", "object")
+# "pixels": DrQ-v2 on images (conv encoders, random shift); "state": the same actor-critic on the
+# vector sensors alone, with no encoder or augmentation (DDPG with n-step returns and the std schedule).
+OBSERVATIONS = ("pixels", "state")
+# The sensors a run of each kind of agent takes when none are named (run.py --sensors).
+DEFAULT_SENSORS = {"pixels": ("camera", "tactile", "proprio"), "state": ("proprio", "object")}
 COMPUTE_DTYPES = ("float32", "bfloat16")
 
 
@@ -24,6 +30,7 @@ class AgentConfig:
     """Every hyperparameter of a DrQ-v2-family agent; one agent step = one 20 Hz control step."""
 
     variant: str = "mp_drqv2"
+    observation: str = "pixels"  # OBSERVATIONS: images through conv encoders, or vector state alone.
     fusion: str = "multipath"  # one encoder per image modality, or "singlepath": one shared.
     tactile_gate: bool = False  # hard contact gate on the tactile features (paper IV-A).
     tactile_aug: bool = True  # random shift on tactile images as well as camera images.
@@ -66,6 +73,15 @@ DRTD3_STDDEV = 0.2
 
 _BASE = AgentConfig()
 
+# The state-based agent (choices). Width 256: the hidden layers of the state-based SAC / TD3
+# baselines of robosuite's benchmark. One frame: the object state and joint velocities already
+# carry what a stack would add. lr 3e-4: those baselines' Adam rate, for networks 4x narrower
+# than DrQ-v2's. std linear(1.0, 0.1, 50k): DrQ-v2's easy-task schedule (100k frames at action
+# repeat 2), so a 100k-300k-step run explores at the final std for most of it.
+STATE_DRQV2 = dataclasses.replace(
+    _BASE, variant="state_drqv2", observation="state", hidden_dim=256, frame_stack=1, lr=3e-4,
+    stddev_schedule=(1.0, 0.1, 50_000), num_train_steps=300_000)
+
 VARIANTS: dict[str, AgentConfig] = {
     "mp_drqv2": _BASE,
     "sp_drqv2": dataclasses.replace(_BASE, variant="sp_drqv2", fusion="singlepath"),
@@ -77,6 +93,7 @@ VARIANTS: dict[str, AgentConfig] = {
     ),
     "mp_drqv2_dr_dynamics": dataclasses.replace(_BASE, variant="mp_drqv2_dr_dynamics", train_dr="dynamics"),
     "mp_drqv2_dr_visual": dataclasses.replace(_BASE, variant="mp_drqv2_dr_visual", train_dr="visual"),
+    "state_drqv2": STATE_DRQV2,
 }
 
 
@@ -98,7 +115,18 @@ def validate(config: AgentConfig, sensors) -> None:
     check(config.variant in VARIANTS, f"unknown variant name; valid variants: {', '.join(VARIANTS)}")
     unknown = [s for s in sensors if s not in SENSORS]
     check(not unknown, f"unknown sensors {unknown}; valid sensors: {', '.join(SENSORS)}")
-    check(any(s in sensors for s in IMAGE_SENSORS), f"needs an image sensor ({' or '.join(IMAGE_SENSORS)}), got {sensors}")
+    check(config.observation in OBSERVATIONS,
+          f"unknown observation {config.observation!r}; valid: {', '.join(OBSERVATIONS)}")
+    if config.observation == "state":
+        images = [s for s in sensors if s in IMAGE_SENSORS]
+        check(not images, f"a state agent has no image encoder; drop {images} from the sensors, or use a pixel "
+                          f"variant; state sensors: {', '.join(VECTOR_SENSORS)}")
+        check(any(s in sensors for s in VECTOR_SENSORS),
+              f"needs a state sensor ({' or '.join(VECTOR_SENSORS)}), got {sensors}")
+    else:
+        check(any(s in sensors for s in IMAGE_SENSORS),
+              f"needs an image sensor ({' or '.join(IMAGE_SENSORS)}), got {sensors}; for the vector sensors "
+              "alone use variant 'state_drqv2'")
     check(config.fusion in FUSIONS, f"unknown fusion {config.fusion!r}; valid: {', '.join(FUSIONS)}")
     check(config.compute_dtype in COMPUTE_DTYPES,
           f"unknown compute_dtype {config.compute_dtype!r}; valid: {', '.join(COMPUTE_DTYPES)}")

@@ -29,6 +29,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from vtjax.agents.config import VECTOR_SENSORS
 from vtjax.agents.conv import conv2d
 from vtjax.agents.gate import tactile_gate
 
@@ -72,7 +73,8 @@ class Encoder(nn.Module):
 
 
 class MultimodalEncoder(nn.Module):
-    """Stacked observation dict -> one feature vector (image features, then proprio)."""
+    """Stacked observation dict -> one feature vector (image features, then proprio and object
+    state). With no image in `obs` it has no parameters: the state agent's "encoder"."""
 
     fusion: str = "multipath"
     tactile_gate: bool = False
@@ -91,8 +93,9 @@ class MultimodalEncoder(nn.Module):
                 if self.tactile_gate:
                     features = tactile_gate(features, obs["contact"])
                 parts.append(features)
-        if "proprio" in obs:
-            parts.append(obs["proprio"].astype(jnp.float32))
+        for name in VECTOR_SENSORS:
+            if name in obs:
+                parts.append(obs[name].astype(jnp.float32))
         return jnp.concatenate(parts, axis=-1)
 
 

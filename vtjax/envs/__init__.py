@@ -11,7 +11,7 @@ from vtjax.envs.tasks import TASK_CLASSES
 from vtjax.envs.wrappers import Episodes, Wrapper
 
 TASKS: tuple[str, ...] = ("tactile_reach", "door", "tactile_lift")
-SENSORS: tuple[str, ...] = ("camera", "tactile", "proprio")
+SENSORS: tuple[str, ...] = ("camera", "tactile", "proprio", "object")
 DR_MODES: tuple[str, ...] = ("dynamics", "visual")
 CAMERAS: tuple[str, ...] = ("agentview", "frontview")
 
@@ -36,7 +36,8 @@ def make(task: str, sensors: str | Iterable[str] = ("proprio",), dr: str | Itera
     """Builds the environment of `task` (one of TASKS): the task env under `Episodes`, whose
     `step` auto-resets (`.unwrapped` is the task env, whose `step` ends at `done`).
 
-    sensors: any of SENSORS ("camera", "tactile", "proprio"), as a tuple or "camera,proprio".
+    sensors: any of SENSORS ("camera", "tactile", "proprio", "object"), as a tuple or "camera,proprio";
+             "object" is robosuite's object-state (`Env.object_state`), for state-based agents.
     dr:      None, "dynamics", "visual", or a tuple of them: per-episode domain randomisation.
     horizon: control steps per episode (20 Hz); 500 by default.
     image_size: side (pixels) of the camera and tactile images; 84 by default.

@@ -194,6 +194,15 @@ class Env:
         success = self.success(data)
         return jnp.where(success, 1.0, sum(terms.values())).astype(jnp.float32), success
 
+    def object_state(self, data: mjx.Data) -> dict[str, jax.Array]:
+        """The task's privileged object quantities by name (robosuite's "object-state" group),
+        float32[k] each, in the order the "object" observation concatenates them."""
+        raise NotImplementedError
+
+    def _object(self, data: mjx.Data) -> jax.Array:
+        parts = [jnp.reshape(v, (-1,)) for v in self.object_state(data).values()]
+        return jnp.concatenate(parts).astype(jnp.float32)
+
     def _proprio(self, data: mjx.Data) -> jax.Array:
         q = jnp.array(self.arm.qpos)
         v = jnp.array(self.arm.dof)
@@ -381,4 +390,6 @@ class Env:
             contact = jnp.any(render.contact_signal(imp))
         if "proprio" in self.sensors:
             obs["proprio"] = self._proprio(data)
+        if "object" in self.sensors:
+            obs["object"] = self._object(data)
         return obs, contact

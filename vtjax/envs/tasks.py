@@ -97,6 +97,11 @@ class TactileReach(Env):
     def reward_terms(self, data):
         return {"reach": reach_reward(self.target_distance(data)) / 2.25}
 
+    def object_state(self, data):
+        # Door's naming (X_to_eef_pos = X - eef), the palm pad's centre as the eef.
+        target = data.site_xpos[self.target_site]
+        return {"target_pos": target, "target_to_eef_pos": target - data.site_xpos[self.pad_site]}
+
 
 class Door(Env):
     """Open a latched door with the palm: turn the lever handle down, then push the door.
@@ -127,6 +132,7 @@ class Door(Env):
         self.frame_body = _id(m, _BODY, "door_frame")
         self.hinge_qpos = int(m.jnt_qposadr[_id(m, _JOINT, "hinge")])
         self.latch_qpos = int(m.jnt_qposadr[_id(m, _JOINT, "latch")])
+        self.door_body = _id(m, _BODY, "door")
         self.handle_site = _id(m, _SITE, "handle")
         self.eef_site = _id(m, _SITE, "palm_pad")
         self.lock_eq = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, "door_lock")
@@ -159,6 +165,14 @@ class Door(Env):
         dist = jnp.linalg.norm(data.site_xpos[self.handle_site] - data.site_xpos[self.eef_site])
         return {"reach": 0.25 * reach_reward(dist),
                 "turn": jnp.clip(0.25 * jnp.abs(self.handle_angle(data) / (jnp.pi / 2)), -0.25, 0.25)}
+
+    def object_state(self, data):
+        # robosuite Door's names and signs (X_to_eef_pos = X - eef); handle_qpos as robosuite's latched door adds.
+        door, handle = data.xpos[self.door_body], data.site_xpos[self.handle_site]
+        eef = data.site_xpos[self.eef_site]
+        return {"door_pos": door, "handle_pos": handle, "door_to_eef_pos": door - eef,
+                "handle_to_eef_pos": handle - eef, "hinge_qpos": self.hinge_angle(data)[None],
+                "handle_qpos": self.handle_angle(data)[None]}
 
 
 class TactileLift(Env):
@@ -256,6 +270,12 @@ class TactileLift(Env):
         """Below the success height: reach + grasp terms, scaled by 1/2.25."""
         dist = jnp.linalg.norm(data.site_xpos[self.eef_site] - self.cube_pos(data))
         return {"reach": reach_reward(dist) / 2.25, "grasp": 0.25 * self.grasped(data).astype(jnp.float32) / 2.25}
+
+    def object_state(self, data):
+        # robosuite Lift's names, signs (gripper_to_cube_pos = eef - cube) and quaternion order (x, y, z, w).
+        cube = self.cube_pos(data)
+        return {"cube_pos": cube, "cube_quat": jnp.roll(data.xquat[self.cube_body], -1),
+                "gripper_to_cube_pos": data.site_xpos[self.eef_site] - cube}
 
 
 TASK_CLASSES: dict[str, type[Env]] = {"tactile_reach": TactileReach, "door": Door, "tactile_lift": TactileLift}
