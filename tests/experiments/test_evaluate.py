@@ -171,3 +171,26 @@ def test_script_exits_2_without_traceback(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert [line for line in proc.stderr.splitlines() if line.startswith("evaluate.py: error:")]
 
+
+
+@pytest.mark.slow
+def test_a_state_run_trains_evaluates_and_films(tmp_path):
+    """run.py --agent state_drqv2 on the vector sensors, then evaluate.py on its folder: the
+    policy has no encoder arrays, evaluation plays it, and the GIF renders a camera the run never had."""
+    folder = tmp_path / "state"
+    tiny = ["--horizon", "10", "--chunk-steps", "20", "--steps", "40", "--eval-every", "20", "--eval-episodes", "2",
+            "--videos", "1", "--set", "batch_size=8", "--set", "num_seed_frames=20", "--set", "replay_capacity=40",
+            "--set", "hidden_dim=32"]
+    rc, _, err = call(load_script("run").main, [*tiny, "--task", "door", "--agent", "state_drqv2", "--out", folder])
+    assert rc == 0, err
+    config = json.loads((folder / "config.json").read_text())["config"]
+    assert config["sensors"] == ["proprio", "object"] and config["agent"]["variant"] == "state_drqv2"
+    assert not [n for n in np.load(folder / "seed_0" / "policy.npz").files if n.startswith("encoder")]
+    assert list((folder / "seed_0" / "videos").glob("*.gif"))
+    rc, _, err = call(evaluate.main, [folder, *EVAL_TINY, "--protocol", "same", "--videos", "1"])
+    assert rc == 0, err
+    result = json.loads((folder / "evaluation.json").read_text())
+    assert result["agent"] == "state_drqv2" and len(result["protocols"]["same"]["per_episode"]["return"]) == 2
+    (gif,) = (folder / "videos").glob("*.gif")
+    with Image.open(gif) as img:
+        assert img.n_frames > 1
