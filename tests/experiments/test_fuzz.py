@@ -27,7 +27,7 @@ from hypothesis import strategies as st
 import vtjax
 from vtjax import checkpoint as ckpt
 from vtjax import loop
-from vtjax.agents.config import SENSORS, VARIANTS, AgentConfig
+from vtjax.agents.config import COMPUTE_DTYPES, OBSERVATIONS, SENSORS, VARIANTS, AgentConfig
 from vtjax.train import TrainConfig
 
 
@@ -309,8 +309,9 @@ def _bad_json_value(name: str, tp):
     if name == "sensors":
         return st.one_of(st.integers(), st.none(), objects, st.lists(st.integers(), min_size=1, max_size=2),
                          st.just(["camera", "sonar"]), st.just([]))
-    if name in ("task", "fusion", "variant"):
-        choices = {"task": vtjax.TASKS, "fusion": ("multipath", "singlepath"), "variant": tuple(VARIANTS)}[name]
+    if name in ("task", "fusion", "variant", "observation", "compute_dtype"):
+        choices = {"task": vtjax.TASKS, "fusion": ("multipath", "singlepath"), "variant": tuple(VARIANTS),
+                   "observation": OBSERVATIONS, "compute_dtype": COMPUTE_DTYPES}[name]
         return st.one_of(st.integers(), st.none(), lists, _not_a_choice(choices))
     if name == "train_dr":
         return st.one_of(st.integers(), lists, objects,
