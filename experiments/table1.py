@@ -122,12 +122,14 @@ def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
         if run.task not in TASKS:
             notes.append(f"{run.path}: unknown task {run.task!r}; skipped")
             continue
+        if run.task not in tasks:
+            continue
         col = run.column
         if col is None:
             notes.append(f"{run.path}: {run.variant} on {'+'.join(run.sensors)} with train DR {run.train_dr} is no "
                          "Table I column; skipped")
             continue
-        if run.task not in tasks or col not in columns:
+        if col not in columns:
             continue
         key = (run.task, col)
         if key in chosen:

@@ -80,10 +80,12 @@ def test_object_observation_concatenates_the_entries(compiled):
     assert space.shape == (SIZES[task],) and space.dtype == np.float32 and np.isinf(space.low).all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["door", "tactile_lift"])
 def test_object_state_under_dr_dynamics_matches_c_mujoco(task):
     """Episode model fields (TactileLift's cube size and mass, Door's frame pose, DR's physics)
-    written into C MuJoCo: the reset's object state is C's."""
+    written into C MuJoCo: the reset's object state is C's. Slow tier: the quick tier's C test
+    already writes each episode's fields into C; DR's physics fields move no pose at a reset."""
     env = vtjax.make(task, sensors=("proprio", "object"), dr="dynamics")
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(4), 3))
     u = env.unwrapped
