@@ -11,8 +11,10 @@
 Sections:
 
 * ``physics``: C MuJoCo mj_step and MJX control steps/s (OSC + 10 substeps + reward).
-* ``render``: camera images/s and tactile imprints/s of the ray caster.
+* ``render``: camera images/s and tactile imprints/s of the ray caster, on states along a
+    trajectory.
 * ``env``: full env control steps/s with camera + tactile + proprio.
+
 * ``agent``: DrQ-v2 updates/s (vtjax.agents.drqv2.update, flax) at ``--agent-batch`` for
     multipath (camera + tactile, 2 encoders), singlepath (1 encoder on the stacked images)
     and camera-only (DrQ-v2 as published), each next to a PyTorch DrQ-v2 update of the same
@@ -24,6 +26,12 @@ Sections:
     reflections, anti-aliasing off) and with no camera, in its own virtual environment
     (robosuite 1.5.2 breaks on mujoco >= 3.12), created on first use in ``--robosuite-venv``.
 
+The physics and env rows carry their states from call to call, as training does: each timed
+call starts where the last ended, after a reset and ``WARMUP_STEPS`` untimed control steps,
+with auto-resets at the horizon. ``--policies`` picks the actions: ``random`` (uniform) and
+``scripted`` (each task's scripted policy, `vtjax/envs/scripted.py`: it presses, turns and
+grasps, so the pads and the contact solver work); a row's note gives the share of its timed
+steps with pad contact. The render rows time the states that follow the same warm-up.
 Each measurement: compile (``lower().compile()``, timed alone), one warm-up call, then
 repeated calls for at least --seconds. Rates are summed over the batch. Each row records the
 process's peak host RSS during the measurement (VmHWM, reset before each row) and the device
@@ -49,6 +57,7 @@ import sys
 import time
 
 import vtjax  # sets CPU XLA flags before jax starts
+from vtjax.envs import scripted
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -61,6 +70,7 @@ STEPS_PER_CALL = 10  # control steps per jitted call (a lax.scan), as a training
 SECTIONS = ("physics", "render", "env", "agent", "train", "robosuite")
 DEFAULT_SECTIONS = ("physics", "render", "env", "agent", "train")
 FULL_SENSORS = ("camera", "tactile", "proprio")
+ENV_PREFIX = "env camera+tactile+proprio"  # the env section's rows
 # Agent configurations: (agent variant, sensors).
 AGENT_CONFIGS = {
     "multipath": ("mp_drqv2", FULL_SENSORS),
@@ -198,45 +208,112 @@ class Runner:
 # physics, render, env
 
 
-def bench_physics(task: str, batch: int, seconds: float) -> dict:
-    """MJX env control steps/s (OSC + 10 physics substeps + reward + auto-reset)."""
+WARMUP_STEPS = 50  # control steps before timing: past an episode's start (arm at home, no contact)
+POLICIES = ("random", "scripted")  # uniform random actions; the task's contact-rich scripted policy
+
+
+def policy_actions(env, policy: str):
+    """`act(states, key) -> actions[batch, action_size]` of `policy` for a batch of `env`'s states."""
+    if policy == "random":
+        return lambda s, key: jax.random.uniform(key, (s.reward.shape[0], env.action_size), minval=-1, maxval=1)
+    if policy == "scripted":
+        act = scripted.scripted_policy(env.unwrapped)
+        return lambda s, key: jax.vmap(act)(s)
+    raise ValueError(f"unknown policy {policy!r}; valid: {', '.join(POLICIES)}")
+
+
+def rollout(step, act, keep: bool = False):
+    """`run(carry) -> carry`: STEPS_PER_CALL control steps of `step(states, actions)` under
+    `act`, from where the last call ended. carry = {"states", "key", "contacts"}: contacts
+    sums the pad-contact flags of every env and step. With `keep`, also the stacked states."""
+
+    def one(carry, _):
+        key, sub = jax.random.split(carry["key"])
+        states = step(carry["states"], act(carry["states"], sub))
+        carry = {"states": states, "key": key,
+                 "contacts": carry["contacts"] + jnp.sum(states.info["contact"].astype(jnp.float32))}
+        return carry, (states if keep else None)
+
+    return lambda carry: jax.lax.scan(one, carry, None, length=STEPS_PER_CALL)
+
+
+WARMUP_CALLS = -(-WARMUP_STEPS // STEPS_PER_CALL)
+
+
+def start(env, batch: int, reset=None) -> dict:
+    """The carry of `rollout` at `reset` (default env.reset) of `batch` envs."""
+    return {"states": _call(jax.vmap(reset or env.reset), jax.random.split(jax.random.key(0), batch)),
+            "key": jax.random.key(1), "contacts": jnp.zeros((), jnp.float32)}
+
+
+def timed_rollout(run, carry: dict, seconds: float) -> tuple[float, float, int, dict]:
+    """(compile s, s per call, timed calls, carry) of `run` carried from call to call, after
+    WARMUP_CALLS untimed calls; the returned carry's contacts count the timed calls only."""
+    compiled, compile_s = _compile(run, carry)
+    for _ in range(WARMUP_CALLS):
+        carry = compiled(carry)
+    carry = jax.block_until_ready(dict(carry, contacts=jnp.zeros((), jnp.float32)))
+    n, t0 = 0, time.perf_counter()
+    while True:
+        carry = jax.block_until_ready(compiled(carry))
+        n += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= seconds:
+            return compile_s, elapsed / n, n, carry
+
+
+def _rollout_row(env, batch: int, step, policy: str, seconds: float) -> dict:
+    """One carried row: `step` under `policy` at `batch`, with its share of pad-contact steps."""
+    act = policy_actions(env, policy)
+    run = lambda c: rollout(step, act)(c)[0]
+    compile_s, per_call, calls, carry = timed_rollout(run, start(env, batch), seconds)
+    contact = float(carry["contacts"]) / (calls * STEPS_PER_CALL * batch)
+    return {"rate": batch * STEPS_PER_CALL / per_call, "unit": "control steps/s", "compile_s": compile_s,
+            "task": env.name, "policy": policy,
+            "note": f"{policy} actions, carried; pad contact in {contact:.0%} of timed steps"}
+
+
+def bench_physics(task: str, batch: int, seconds: float, policy: str = "random") -> dict:
+    """MJX env control steps/s (OSC + 10 physics substeps + reward + auto-reset), carried."""
     env = vtjax.make(task, sensors=("proprio",))
-    states = _call(jax.vmap(env.reset), jax.random.split(jax.random.key(0), batch))
-    actions = jax.random.uniform(jax.random.key(1), (STEPS_PER_CALL, batch, env.action_size), minval=-1, maxval=1)
-
-    def run(s, a):
-        return jax.lax.scan(lambda s, a_t: (jax.vmap(env.step)(s, a_t), None), s, a)[0]
-
-    compile_s, per_call = _timed(run, states, actions, seconds=seconds)
-    return {"rate": batch * STEPS_PER_CALL / per_call, "unit": "control steps/s", "compile_s": compile_s}
+    return _rollout_row(env, batch, jax.vmap(env.step), policy, seconds)
 
 
-def bench_render(task: str, batch: int, seconds: float, what: str, size: int = 84) -> dict:
-    """Camera images/s or tactile imprints/s (all pads of one env = one imprint each)."""
+def bench_full_env(task: str, batch: int, seconds: float, size: int = 84, policy: str = "random") -> dict:
+    """Env control steps/s with camera + tactile + proprio (physics + both renderers), carried."""
     env = vtjax.make(task, sensors=FULL_SENSORS, image_size=size)
-    states = _call(jax.vmap(env.reset), jax.random.split(jax.random.key(0), batch))
+    return _rollout_row(env, batch, env.batch_step, policy, seconds)
+
+
+@functools.lru_cache(maxsize=1)  # camera and tactile rows of one (task, batch, policy) share them
+def trajectory_states(task: str, batch: int, policy: str, size: int):
+    """(env, states[STEPS_PER_CALL, batch]): the physics states that follow WARMUP_STEPS control
+    steps of `policy` from a reset, without their images."""
+    env = vtjax.make(task, sensors=FULL_SENSORS, image_size=size)
+    core = env.unwrapped
+    physics = jax.vmap(core.step_unobserved)
+    act = policy_actions(env, policy)
+    run = jax.jit(rollout(physics, act, keep=True))
+    carry = start(env, batch, reset=core.reset_unobserved)
+    for _ in range(WARMUP_CALLS):
+        carry, states = run(carry)
+    return env, jax.block_until_ready(run(carry)[1])
+
+
+def bench_render(task: str, batch: int, seconds: float, what: str, size: int = 84, policy: str = "random") -> dict:
+    """Camera images/s or tactile imprints/s (all pads of one env = one imprint each) of the
+    STEPS_PER_CALL states that follow WARMUP_STEPS control steps of `policy`."""
+    env, states = trajectory_states(task, batch, policy, size)
     if what == "camera":
-        fn = jax.vmap(lambda s: env.render(s)["rgb"])
-        per_call = batch
+        one = jax.vmap(lambda s: env.render(s)["rgb"])
+        per_call = batch * STEPS_PER_CALL
     else:
-        fn = jax.vmap(lambda s: env.imprints(s.data, s.info["sys"]))
-        per_call = batch * len(env.pad_geoms)
-    compile_s, dt = _timed(fn, states, seconds=seconds)
+        one = jax.vmap(lambda s: env.imprints(s.data, s.info["sys"]))
+        per_call = batch * STEPS_PER_CALL * len(env.pad_geoms)
+    compile_s, dt = _timed(lambda s: jax.lax.map(one, s), states, seconds=seconds)
     unit = "images/s" if what == "camera" else "imprints/s"
-    return {"rate": per_call / dt, "unit": unit, "compile_s": compile_s}
-
-
-def bench_full_env(task: str, batch: int, seconds: float, size: int = 84) -> dict:
-    """Env control steps/s with camera + tactile + proprio (physics + both renderers)."""
-    env = vtjax.make(task, sensors=FULL_SENSORS, image_size=size)
-    states = _call(jax.vmap(env.reset), jax.random.split(jax.random.key(0), batch))
-    actions = jax.random.uniform(jax.random.key(1), (STEPS_PER_CALL, batch, env.action_size), minval=-1, maxval=1)
-
-    def run(s, a):
-        return jax.lax.scan(lambda s, a_t: (env.batch_step(s, a_t), None), s, a)[0]
-
-    compile_s, per_call = _timed(run, states, actions, seconds=seconds)
-    return {"rate": batch * STEPS_PER_CALL / per_call, "unit": "control steps/s", "compile_s": compile_s}
+    return {"rate": per_call / dt, "unit": unit, "compile_s": compile_s,
+            "note": f"the {STEPS_PER_CALL} states after {WARMUP_STEPS} control steps of {policy} actions"}
 
 
 def bench_c_mujoco(task: str, seconds: float) -> dict:
@@ -599,20 +676,32 @@ def _best(rows, section: str, prefix: str, suffix: str = ""):
 
 
 def ratios(rows: list[dict]) -> list[str]:
-    """The side-by-side ratios of this run: vtjax env vs robosuite, flax update vs torch update."""
+    """The side-by-side ratios of this run: vtjax env (each task and policy, its fastest batch)
+    vs robosuite, scripted vs random actions, flax update vs torch update."""
     lines = []
-    env_prefix = "env camera+tactile+proprio"
-    tasks = [t for t in vtjax.TASKS if _best(rows, "env", env_prefix, " " + t)]
+    env_rows = [r for r in rows if r["section"] == "env" and r.get("rate") and r.get("task")]
+
+    def best(task, policy):
+        mine = [r for r in env_rows if r["task"] == task and r["policy"] == policy]
+        return max(mine, key=lambda r: r["rate"]) if mine else None
+
+    cells = [(t, p) for t in vtjax.TASKS for p in POLICIES if best(t, p)]
     for variant, label in (("default", "with camera"), ("tuned", "with tuned camera")):
         for rs_env, own in (("Lift", None), ("Door", "door")):
             other = _best(rows, "robosuite", f"robosuite {rs_env} {variant}")
-            if other is None:
-                continue
-            for task in tasks if own is None else [t for t in tasks if t == own]:
-                best = _best(rows, "env", env_prefix, " " + task)
-                lines.append(f"vtjax env {task} (camera+tactile+proprio, batch {best['batch']}) / robosuite {rs_env} "
-                             f"{label}: {best['rate'] / other['rate']:.1f}x ({best['rate']:,.0f} vs "
-                             f"{other['rate']:.1f} control steps/s)")
+            for task, policy in cells if other else ():
+                if own is None or task == own:
+                    r = best(task, policy)
+                    lines.append(f"vtjax env {task} ({policy} actions, carried, batch {r['batch']}) / robosuite "
+                                 f"{rs_env} {label}: {r['rate'] / other['rate']:.1f}x ({r['rate']:,.0f} vs "
+                                 f"{other['rate']:.1f} control steps/s)")
+    for task in vtjax.TASKS:
+        for b in sorted({r["batch"] for r in env_rows if r["task"] == task}):
+            pair = {r["policy"]: r for r in env_rows if r["task"] == task and r["batch"] == b}
+            if "random" in pair and "scripted" in pair:
+                lines.append(f"vtjax env {task}, batch {b}: scripted / random actions "
+                             f"{pair['scripted']['rate'] / pair['random']['rate']:.2f}x "
+                             f"({pair['scripted']['rate']:,.0f} vs {pair['random']['rate']:,.0f} control steps/s)")
     for r in rows:
         if r["section"] == "agent" and r["what"].startswith("agent flax") and r.get("rate"):
             twin = r["what"].replace("agent flax", "agent torch")
@@ -647,6 +736,9 @@ def parse_args(argv=None):
     p.add_argument("--batch", default=None,
                    help="env batch sizes for physics, render, env (default: 1,16,128; up to 4096 where memory "
                         "allows; --quick: 4)")
+    p.add_argument("--policies", default=",".join(POLICIES),
+                   help=f"comma list of {', '.join(POLICIES)}: the actions the physics, render and env rows are "
+                        "carried under (default: both)")
     p.add_argument("--agent-batch", default=None, help="DrQ-v2 update batch sizes (default: 256; --quick: 32)")
     p.add_argument("--agent-configs", default=",".join(AGENT_CONFIGS),
                    help=f"comma list of {', '.join(AGENT_CONFIGS)} (default: all)")
@@ -694,6 +786,10 @@ def parse_args(argv=None):
     bad = [c for c in args.agent_configs if c not in AGENT_CONFIGS]
     if bad or not args.agent_configs:
         p.error(f"unknown agent config(s) {bad}; valid: {', '.join(AGENT_CONFIGS)}")
+    args.policies = [x for x in args.policies.split(",") if x]
+    bad = [x for x in args.policies if x not in POLICIES]
+    if bad or not args.policies:
+        p.error(f"unknown policy(s) {bad}; valid: {', '.join(POLICIES)}")
     args.robosuite_envs = [e for e in args.robosuite_envs.split(",") if e]
     args.updates_per_call = args.updates_per_call or (1 if q else 5)
     args.train_batch = args.train_batch or 256
@@ -721,18 +817,22 @@ def benchmark(argv=None) -> tuple[list[dict], str]:
         if "physics" in args.sections:
             for task in args.tasks:
                 runner.run("physics", f"C MuJoCo {task} (mj_step, no controller)", 1, bench_c_mujoco, task, secs)
-                for b in args.batches:
-                    runner.run("physics", f"physics {task}", b, bench_physics, task, b, secs)
+                for policy in args.policies:
+                    for b in args.batches:
+                        runner.run("physics", f"physics {task}, {policy}", b, bench_physics, task, b, secs, policy)
         if "render" in args.sections:
             for task in args.tasks:
-                for what in ("camera", "tactile"):
+                for policy in args.policies:
                     for b in args.batches:
-                        runner.run("render", f"{what} {size}px {task}", b, bench_render, task, b, secs, what, size)
+                        for what in ("camera", "tactile"):
+                            runner.run("render", f"{what} {size}px {task}, {policy}", b, bench_render, task, b, secs,
+                                       what, size, policy)
         if "env" in args.sections:
             for task in args.tasks:
-                for b in args.batches:
-                    label = f"env camera+tactile+proprio {size}px {task}"
-                    runner.run("env", label, b, bench_full_env, task, b, secs, size)
+                for policy in args.policies:
+                    for b in args.batches:
+                        runner.run("env", f"{ENV_PREFIX} {size}px {task}, {policy}", b, bench_full_env, task, b,
+                                   secs, size, policy)
         if "agent" in args.sections:
             have_torch, torch_msg = torch_available()
             for name in args.agent_configs:

@@ -1,5 +1,6 @@
 """experiments/benchmark.py: the agent, train and robosuite sections at tiny sizes (16 px images,
-batches of 4, one timed call), the out-of-memory bookkeeping, the ratios and the flags.
+batches of 4, one timed call), the carried rollout (on a stand-in env; the real rows in the slow
+tier), the out-of-memory bookkeeping, the ratios and the flags.
 
 These prove the code paths run and the table holds their rows; no timing is asserted. The
 robosuite test needs robosuite's venv (`python experiments/benchmark.py --only robosuite`
@@ -97,6 +98,20 @@ def test_train_section_and_replay_bytes():
     assert "Train config: task tactile_reach" in text
 
 
+@pytest.mark.slow  # compiles TactileLift's physics and full env under two policies: ~6 min on 2 cores
+def test_physics_render_env_rows_are_carried_under_both_policies():
+    rows, text = bench.benchmark(["--only", "physics,render,env", "--tasks", "tactile_lift", "--batch", "2", *TINY])
+    env = {r["policy"]: r for r in _rows(rows, "env ")}
+    assert set(env) == {"random", "scripted"} and all(r["rate"] > 0 and r["batch"] == 2 for r in env.values())
+    share = lambda r: float(r["note"].split("pad contact in ")[1].split("%")[0])  # noqa: E731
+    # The scripted grasp presses both finger pads for most of the timed steps after the warm-up.
+    assert "carried" in env["scripted"]["note"] and share(env["scripted"]) > 20
+    assert {r["what"] for r in _rows(rows, "physics ")} == {"physics tactile_lift, random",
+                                                           "physics tactile_lift, scripted"}
+    assert len(_rows(rows, "camera ")) == len(_rows(rows, "tactile ")) == 2
+    assert "tactile_lift, batch 2: scripted / random actions" in text
+
+
 def test_replay_bytes_per_transition_at_84_px():
     full = bench.replay_bytes("tactile_reach", 84)
     assert full["rate"] == 28_310 and "target <= 30,000 B: met" in full["note"]
@@ -142,25 +157,67 @@ def test_compile_predicts_out_of_memory(monkeypatch):
 
 
 def test_ratios_and_memory_table():
-    def row(section, what, batch, rate):
-        return {"section": section, "what": what, "batch": batch, "rate": rate, "host_mb": 100.0 + rate,
-                "device_mb": None}
+    def row(section, what, batch, rate, task=None, policy=None):
+        out = {"section": section, "what": what, "batch": batch, "rate": rate, "host_mb": 100.0 + rate,
+               "device_mb": None}
+        return dict(out, task=task, policy=policy) if task else out
 
-    rows = [row("env", "env camera+tactile+proprio 84px tactile_lift", 16, 300.0),
-            row("env", "env camera+tactile+proprio 84px tactile_lift", 128, 600.0),
-            row("env", "env camera+tactile+proprio 84px door", 128, 450.0),
+    env = "env camera+tactile+proprio 84px"
+    rows = [row("env", f"{env} tactile_lift, random", 16, 300.0, "tactile_lift", "random"),
+            row("env", f"{env} tactile_lift, random", 128, 600.0, "tactile_lift", "random"),
+            row("env", f"{env} tactile_lift, scripted", 128, 480.0, "tactile_lift", "scripted"),
+            row("env", f"{env} door, random", 128, 450.0, "door", "random"),
             row("robosuite", "robosuite Lift default", 1, 12.0),
             row("robosuite", "robosuite Lift tuned", 1, 15.0),
             row("robosuite", "robosuite Door default", 1, 10.0),
             row("agent", "agent flax multipath 84px", 256, 1.0),
             row("agent", "agent torch multipath 84px", 256, 0.5)]
     text = "\n".join(bench.ratios(rows))
-    assert "vtjax env tactile_lift (camera+tactile+proprio, batch 128) / robosuite Lift with camera: 50.0x" in text
-    assert "vtjax env door (camera+tactile+proprio, batch 128) / robosuite Door with camera: 45.0x" in text
+    assert ("vtjax env tactile_lift (random actions, carried, batch 128) / robosuite Lift with camera: 50.0x"
+            in text)
+    assert "vtjax env tactile_lift (scripted actions, carried, batch 128) / robosuite Lift with camera: 40.0x" in text
+    assert "vtjax env door (random actions, carried, batch 128) / robosuite Door with camera: 45.0x" in text
     assert "robosuite Lift with tuned camera: 40.0x" in text
+    assert "vtjax env tactile_lift, batch 128: scripted / random actions 0.80x (480 vs 600" in text
+    assert "door, batch 128: scripted" not in text  # no scripted door row to pair
     assert "multipath 84px DrQ-v2 update, batch 256: vtjax / torch 2.00x" in text
     memory = bench.memory_table(rows)
     assert "| env | 700 | - |" in memory and "| robosuite | 115 | - |" in memory
+
+
+class _Counter:
+    """A stand-in env for the carried rollout: its state counts steps; contact on odd steps."""
+
+    action_size = 2
+
+    def step(self, s, a):
+        n = s.info["n"] + 1
+        return s.replace(reward=s.reward + a[:, 0] * 0, info={"n": n, "contact": n % 2 == 1})
+
+
+def test_rollout_carries_state_and_counts_contact_of_timed_calls_only():
+    from vtjax.envs.base import State
+
+    env = _Counter()
+    batch = 3
+    s0 = State(data=jnp.zeros(batch), obs={}, reward=jnp.zeros(batch), done=jnp.zeros(batch, bool), metrics={},
+               info={"n": jnp.zeros(batch, jnp.int32), "contact": jnp.zeros(batch, bool)})
+    act = bench.policy_actions(env, "random")
+    assert act(s0, jax.random.key(0)).shape == (batch, 2)
+    run = bench.rollout(env.step, act)
+    carry = {"states": s0, "key": jax.random.key(1), "contacts": jnp.zeros(())}
+    carry, kept = run(carry)
+    assert kept is None and int(carry["states"].info["n"][0]) == bench.STEPS_PER_CALL
+    assert float(carry["contacts"]) == batch * bench.STEPS_PER_CALL / 2  # steps 1, 3, ... of 10
+    _, kept = bench.rollout(env.step, act, keep=True)(carry)
+    assert kept.info["n"][:, 0].tolist() == list(range(11, 11 + bench.STEPS_PER_CALL))
+    compile_s, per_call, calls, out = bench.timed_rollout(lambda c: run(c)[0], carry, seconds=0)
+    assert calls == 1 and per_call > 0 and compile_s > 0
+    # Warm-up calls, then one timed: each call starts where the last ended; contacts: the timed one only.
+    assert int(out["states"].info["n"][0]) == (2 + bench.WARMUP_CALLS) * bench.STEPS_PER_CALL
+    assert float(out["contacts"]) == batch * bench.STEPS_PER_CALL / 2
+    with pytest.raises(ValueError, match="valid: random, scripted"):
+        bench.policy_actions(env, "greedy")
 
 
 def test_flags():
@@ -171,7 +228,10 @@ def test_flags():
     assert args.batches == [1, 16, 128] and args.seconds == 3.0
     quick = bench.parse_args(["--quick", "--batch", "8"])
     assert quick.batches == [8] and quick.seconds == 0.5 and quick.tasks == ["tactile_reach"]
-    for bad in (["--only", "nope"], ["--batch", "0"], ["--image-size", "8"], ["--agent-configs", "x"]):
+    assert args.policies == ["random", "scripted"]
+    assert bench.parse_args(["--policies", "scripted"]).policies == ["scripted"]
+    for bad in (["--only", "nope"], ["--batch", "0"], ["--image-size", "8"], ["--agent-configs", "x"],
+                ["--policies", "greedy"], ["--policies", ","]):
         with pytest.raises(SystemExit):
             bench.parse_args(bad)
     assert bench.host_peak_mb() > 0 and isinstance(bench.reset_host_peak(), bool)
