@@ -158,6 +158,29 @@ def test_primitive_matches_ray_marching_and_normals(prim_model, prim_data, jit_c
     assert aligned.mean() > 0.97, f"normals aligned with the gradient: {aligned.mean():.3f}"  # edges differ
 
 
+def test_capsule_from_one_origin_matches_per_ray_origins(prim_model, prim_data, jit_cast):
+    # A shared origin (a camera) takes the capsule's one-cap-sphere entry; per-ray origins the full interval.
+    g = prim_model.geom("capsule").id
+    r, h = prim_model.geom_size[g][:2]
+    pos, mat = _pose(prim_data, g)
+    scene = S.scene_from_model(prim_model, [g])
+    rng = np.random.default_rng(2)
+    # Outside (the side, past each cap, on the axis above a cap) and inside (between the caps, in a cap sphere).
+    local_origins = [(0.3, 0.0, 0.0), (0.0, 0.05, h + 0.2), (0.02, -0.03, -h - 0.25), (0.0, 0.0, h + 0.1),
+                     (0.0, 0.0, 0.3 * h), (0.0, 0.5 * r, h + 0.5 * r)]
+    for o_local in local_origins:
+        o = (pos + mat @ np.asarray(o_local)).astype(np.float32)
+        aim = pos + rng.uniform(-1, 1, (400, 3)) * (r + h) - o
+        aim[:20] = mat[:, 2] * (-1.0 if o_local[2] > 0 else 1.0)  # along the axis, toward the capsule
+        dirs = (aim / np.linalg.norm(aim, axis=1, keepdims=True)).astype(np.float32)
+        shared = jit_cast(scene, prim_data.geom_xpos, prim_data.geom_xmat, o, dirs)
+        per_ray = jit_cast(scene, prim_data.geom_xpos, prim_data.geom_xmat, np.tile(o, (len(dirs), 1)), dirs)
+        assert 0.2 < np.isfinite(np.asarray(per_ray.dist_m)).mean(), o_local
+        np.testing.assert_array_equal(np.asarray(shared.geom_id), np.asarray(per_ray.geom_id))
+        np.testing.assert_allclose(np.asarray(shared.dist_m), np.asarray(per_ray.dist_m), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(shared.normal), np.asarray(per_ray.normal), atol=1e-5)
+
+
 def test_cylinder_analytic_cap_and_side(prim_model, prim_data, jit_cast):
     g = prim_model.geom("cylinder").id
     r, h = prim_model.geom_size[g][:2]

@@ -23,12 +23,13 @@ from __future__ import annotations
 
 import warnings
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
 
-from vtjax.render.raycast import DEFAULT_RAY_CHUNK, cast, cone_may_hit, map_chunks, rotate
+from vtjax.render.raycast import DEFAULT_RAY_CHUNK, batch_any, cast, cone_may_hit, map_chunks, rotate
 from vtjax.render.scene import Scene, effective_rgba
 
 LIGHT_SPOT = int(mujoco.mjtLightType.mjLIGHT_SPOT)
@@ -189,13 +190,16 @@ def light_world(lights: Lights, params: VisualParams, xpos, xmat):
     return pos, direction
 
 
-def _phong(normal, to_light, to_eye, rgb, specular, shininess, amb, dif, spe):
+def _phong(normal, to_light, to_eye, rgb, specular, shininess, amb, dif, spe, with_specular: bool = True):
     n_dot_l = jnp.sum(normal * to_light, -1, keepdims=True)
+    lit = amb * rgb + dif * rgb * jnp.maximum(n_dot_l, 0.0)
+    if not with_specular:
+        return lit
     half = to_light + to_eye
     half = half / jnp.maximum(jnp.linalg.norm(half, axis=-1, keepdims=True), 1e-12)
     n_dot_h = jnp.maximum(jnp.sum(normal * half, -1, keepdims=True), 0.0)
     spec = jnp.where(n_dot_l > 0, n_dot_h ** (128.0 * shininess[:, None]), 0.0) * specular[:, None]
-    return amb * rgb + dif * rgb * jnp.maximum(n_dot_l, 0.0) + spe * spec
+    return lit + spe * spec
 
 
 def shade(lights: Lights, params: VisualParams, hit_point, normal, geom_id, view_dir, light_xpos, light_xdir,
@@ -229,8 +233,11 @@ def shade(lights: Lights, params: VisualParams, hit_point, normal, geom_id, view
                 cos = jnp.sum(-to_light * light_xdir[i], -1, keepdims=True)
                 in_cone = cos >= jnp.cos(jnp.deg2rad(lights.cutoff_deg[i]))
                 factor *= jnp.where(in_cone, jnp.maximum(cos, 0.0) ** lights.exponent[i], 0.0)
-        contrib = _phong(normal, to_light, to_eye, rgb, specular, shininess,
-                         params.light_ambient[i], params.light_diffuse[i], params.light_specular[i])
+        terms = (normal, to_light, to_eye, rgb, specular, shininess, params.light_ambient[i],
+                 params.light_diffuse[i], params.light_specular[i])
+        # A light with no specular colour in any env of the batch skips the highlight's power.
+        contrib = jax.lax.cond(batch_any(jnp.any(params.light_specular[i] != 0)),
+                               lambda t: _phong(*t), lambda t: _phong(*t, with_specular=False), terms)
         color += params.light_active[i] * factor * contrib
     return color
 

@@ -152,6 +152,29 @@ def _interval_capsule(o, d, size):
     return t_near, t_far
 
 
+def _capsule_entry(o, d, size):
+    """Distance along unit rays to capsules their origins lie outside of, inf on a miss.
+
+    The line enters a capsule where it enters the infinite cylinder if that point lies along
+    the segment, else through the cap sphere on that side: one sphere per ray instead of two.
+    """
+    r, h = size[..., 0], size[..., 1]
+    c_near, c_far = _interval_infinite_cylinder(o, d, r)
+    z = o[..., 2] + c_near * d[..., 2]  # -inf * d_z only where the ray runs along the axis (|d_z| ~ 1)
+    cap = jnp.clip(z, -h, h)
+    b_near, b_far = _ball(jnp.broadcast_to(o, d.shape).at[..., 2].add(-cap), d, r)
+    side = jnp.abs(z) <= h
+    t_near = jnp.where(side, c_near, b_near)
+    missed = (c_near > c_far) | (~side & (b_near > b_far))
+    return jnp.where(missed | (t_near < 0), _INF, t_near)  # behind the origin: a miss, from outside
+
+
+def _inside_capsule(p, size):
+    """bool: points ``p[..., 3]`` (geom frame) inside the capsule."""
+    q = p.at[..., 2].add(-jnp.clip(p[..., 2], -size[..., 1], size[..., 1]))
+    return jnp.sum(q * q, -1) <= size[..., 0] ** 2
+
+
 def _interval_box(o, d, size):
     t_near, t_far = _slab(o, d, -size, size)
     return jnp.max(t_near, -1), jnp.min(t_far, -1)
@@ -371,6 +394,8 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
         d_l = rotate(mat[None], dirs[:, None, :], transpose=True)
         if geom_type == MESH:
             t = distance(*_interval_polytope(o_l, d_l, normals[None], offsets[None]))
+        elif geom_type == CAPSULE and shared:  # one origin: inside a capsule or not is known per geom
+            t = jnp.where(_inside_capsule(o_l, size[None]), 0.0, _capsule_entry(o_l, d_l, size[None]))
         else:
             t = distance(*_INTERVAL[geom_type](o_l, d_l, size[None]))
         if geom_mask is not None:
