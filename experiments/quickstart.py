@@ -5,7 +5,7 @@
 
 1. Make TactileReach with camera, tactile and proprio observations, reset and step it.
 2. Render a camera frame and, after the scripted policy has pressed the palm onto the target
-   feature, the tactile imprint; save both as PNGs.
+   feature, the tactile imprint; save both as PNGs, and the two side by side.
 3. Train MP-DrQv2 with the tactile gate for a few thousand agent steps on a tiny config
    (24 px images, 25-step episodes, 2 envs, small networks) with `vtjax.loop.run`, the run
    loop of run.py, into a run folder (<out>/run).
@@ -96,6 +96,12 @@ def main(argv=None) -> int:
     rgb = colormaps["inferno"](imprint_mm / max(imprint_mm.max(), 1e-6))[..., :3]
     save_png(out / "tactile_imprint.png", (rgb * 255).astype(np.uint8))
     save_png(out / "agentview_at_contact.png", state.obs["camera"])
+    # The camera at 4x the observation's size beside the imprint, upscaled to match (the README's picture).
+    side = 4 * env.image_size
+    view = jax.jit(lambda s: env.render(s, camera="agentview", height=side, width=side)["rgb"])(state)
+    big_imprint = np.repeat(np.repeat((rgb * 255).astype(np.uint8), 4, axis=0), 4, axis=1)
+    gap = np.full((side, side // 16, 3), 255, np.uint8)
+    save_png(out / "camera_and_tactile.png", np.concatenate([np.asarray(view), gap, big_imprint], axis=1), scale=1)
 
     # 3. Training: the library's run loop over a run folder, as run.py uses it: compiled chunks
     # of collection, replay and DrQ-v2 updates, then evaluations, metrics rows and a checkpoint.

@@ -8,7 +8,8 @@ from PIL import Image
 from .conftest import call, load_script
 
 quickstart = load_script("quickstart")
-PNGS = ("frontview.png", "agentview_24px.png", "tactile_obs.png", "tactile_imprint.png", "agentview_at_contact.png")
+PNGS = ("frontview.png", "agentview_24px.png", "tactile_obs.png", "tactile_imprint.png", "agentview_at_contact.png",
+        "camera_and_tactile.png")
 
 
 def test_bad_steps_are_refused(tmp_path):
