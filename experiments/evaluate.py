@@ -41,9 +41,11 @@ import numpy as np
 
 from vtjax import checkpoint as ckpt
 from vtjax import train
+from vtjax.config import from_dict
 
 from vtjax.cli import Parser, UsageError, count, enable_compilation_cache, script_main, write_atomic, write_json
-from vtjax.loop import evaluation_record
+from vtjax.metrics import evaluation_record
+from vtjax.policy import load_policy
 from vtjax.runfolders import EVALUATION_FILE, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, VIDEO_DIR, seed_dir
 
 PROG = "evaluate.py"
@@ -100,7 +102,7 @@ def load_run(run_dir: pathlib.Path) -> LoadedRun:
         raise UsageError(f"{run_dir} is not a folder")
     try:
         record = ckpt.read_run_config(run_dir)
-        cfg = ckpt.config_from_dict(record["config"])
+        cfg = from_dict(record["config"])
     except ckpt.CheckpointError as e:
         raise UsageError(str(e)) from None
     except (ValueError, TypeError) as e:
@@ -142,7 +144,7 @@ def load_run(run_dir: pathlib.Path) -> LoadedRun:
                     agent, meta = c.restore_agent(template)
                 step = int(meta["step"])
             else:
-                agent, step = ckpt.load_policy(d / ckpt.POLICY_FILE, template)
+                agent, step = load_policy(d / ckpt.POLICY_FILE, template)
         except ckpt.CheckpointError as e:
             raise UsageError(str(e)) from None
         agents[seed], steps[seed] = agent, step

@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 
 from vtjax.agents import drqv2, frame_stack, make_config
-from vtjax.agents.config import COMPUTE_DTYPES
+from vtjax.config import COMPUTE_DTYPES
 from vtjax.train import MULTI_SEED_LAYOUTS, TrainConfig, make_env, make_multi_seed, make_train, seed_map
 
 STEPS_PER_CALL = 10

@@ -29,12 +29,14 @@ import jax
 import numpy as np
 from PIL import Image
 
-from vtjax import checkpoint as ckpt
 from vtjax import loop
 from vtjax.agents import make_config
 from vtjax.cli import UsageError, enable_compilation_cache
 from vtjax.envs.scripted import scripted_policy
+from vtjax.metrics import Metrics
+from vtjax.policy import load_agent
 from vtjax.runfolders import seed_dir
+from vtjax.runrecord import RunFolderExists, RunOptions, check_new_folder
 from vtjax.train import TrainConfig, chunks_needed
 
 
@@ -54,8 +56,8 @@ def main(argv=None) -> int:
         p.error(f"--steps must be a positive integer, got {args.steps}")
     out = args.out or pathlib.Path(tempfile.mkdtemp(prefix="vtjax-quickstart-"))
     try:  # the run loop's own check of its folder, before anything is written
-        loop.check_new_folder(out / "run")
-    except loop.RunFolderExists as e:
+        check_new_folder(out / "run")
+    except RunFolderExists as e:
         p.error(f"{e} (from an earlier quickstart): pass another --out")
     except UsageError as e:
         p.error(str(e))
@@ -106,15 +108,15 @@ def main(argv=None) -> int:
     run_dir = out / "run"
     print(f"3. training {cfg.agent.variant} for {cfg.steps} agent steps in {chunks_needed(cfg)} chunks of "
           f"{cfg.chunk_steps * cfg.num_envs} steps into {run_dir} (the first chunk includes compilation)")
-    loop.run(cfg, run_dir, opts=loop.RunOptions(checkpoint_every=cfg.steps, keep=1, command=["quickstart.py"]))
+    loop.run(cfg, run_dir, opts=RunOptions(checkpoint_every=cfg.steps, keep=1, command=["quickstart.py"]))
     num = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731  (None: no episode or update yet)
-    for row in loop.Metrics(seed_dir(run_dir, cfg.seed)).rows():
+    for row in Metrics(seed_dir(run_dir, cfg.seed)).rows():
         print(f"   step {row['step']}: {row['updates']:.0f} updates, mean training episode return "
               f"{num(row['train_episode_return'], '.2f')}, critic loss {num(row['critic_loss'], '.4f')} "
               f"({row['chunk_s']:.1f} s)")
 
     # 4. Evaluation: the run's checkpoint, eval_episodes episodes in parallel with the mean action.
-    loaded = ckpt.load_agent(run_dir)
+    loaded = load_agent(run_dir)
     result = jax.device_get(loaded.trainer.evaluate(loaded.agent, jax.random.key(2)))
     ret = np.asarray(result["return"])
     print(f"4. evaluation at step {loaded.step} over {ret.size} episodes: return {ret.mean():.2f} ± {ret.std():.2f}, "

@@ -35,14 +35,16 @@ import unicodedata
 
 import vtjax  # sets CPU XLA flags before jax starts
 
-from vtjax import checkpoint as ckpt
+from vtjax import config as config_lib
 from vtjax import loop
-from vtjax.agents.config import DEFAULT_SENSORS, SENSORS, TRAIN_DR, VARIANTS
-from vtjax.train import INT32_MAX, MULTI_SEED_LAYOUTS, TrainConfig, check_config
-
 from vtjax.cli import (AGENT_TYPES, TRAIN_SETTABLE, TRAIN_TYPES, Parser, UsageError, count,
                        enable_compilation_cache, parse_set)
+from vtjax.config import (DEFAULT_SENSORS, INT32_MAX, SENSORS, TRAIN_DR, VARIANTS, ConfigError, TrainConfig,
+                          check_sensors)
+from vtjax.guards import NonFinite, StopFlag, Stopped
 from vtjax.runfolders import VIDEO_DIR
+from vtjax.runrecord import RunFolderExists, RunOptions, check_resume, read_resume_record
+from vtjax.train import MULTI_SEED_LAYOUTS
 
 PROG = "run.py"
 DR_CHOICES = tuple("none" if d is None else d for d in TRAIN_DR)
@@ -68,12 +70,11 @@ _positive_int, _non_negative_int = count(1), count(0)
 
 
 def _sensors(text: str) -> tuple[str, ...]:
-    names = [s.strip() for s in text.replace("+", ",").split(",") if s.strip()]
-    unknown = [s for s in names if s not in SENSORS]
-    if unknown or not names:
-        raise argparse.ArgumentTypeError(f"unknown sensor(s) {unknown or [text]}; valid sensors: {', '.join(SENSORS)}")
-    if len(set(names)) != len(names):
-        raise argparse.ArgumentTypeError(f"sensor listed twice in {text!r}")
+    names = tuple(s.strip() for s in text.replace("+", ",").split(",") if s.strip())
+    try:
+        check_sensors(names)
+    except ConfigError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
     return tuple(s for s in SENSORS if s in names)  # vtjax.make's order
 
 
@@ -264,24 +265,19 @@ def resolve_config(args, base: dict | None = None) -> TrainConfig:
         variant = layer["agent"].get("variant", variant)
     if args.agent is not None:
         variant = args.agent
-    if variant not in VARIANTS:
-        raise UsageError(f"unknown agent variant {variant!r}; valid variants: {', '.join(VARIANTS)}")
-    agent = VARIANTS[variant]
+    agent = config_lib.make_config(variant)
     train: dict = {}
     for where, layer in layers:
         try:
             fields = {k: v for k, v in layer["agent"].items() if k != "variant"}
-            agent = ckpt.agent_from_dict(fields, base=agent)
-            train.update({k: ckpt.coerce(v, TRAIN_TYPES[k], k) for k, v in layer["train"].items()})
-        except ValueError as e:
+            agent = config_lib.agent_from_dict(fields, base=agent)
+            train.update({k: config_lib.coerce(v, TRAIN_TYPES[k], k) for k, v in layer["train"].items()})
+        except ConfigError as e:
             raise UsageError(f"{where}: {e}") from None
     # A variant's own kind of sensors where no layer names any (state agents: proprio + object).
     train.setdefault("sensors", DEFAULT_SENSORS[agent.observation])
-    try:
-        cfg = TrainConfig(agent=agent, **train)
-        check_config(cfg)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    cfg = TrainConfig(agent=agent, **train)
+    config_lib.validate(cfg)
     return cfg
 
 
@@ -297,9 +293,9 @@ def _default_out(cfg: TrainConfig) -> pathlib.Path:
 def _prepare_resume(args, out: pathlib.Path):
     """(cfg, seeds, saved record) of the run in `out`; UsageError if it cannot be resumed as asked.
     Reads only config.json and each checkpoint's metadata, before anything is built or written."""
-    record = loop.read_resume_record(out)
+    record = read_resume_record(out)
     cfg = resolve_config(args, base=record["config"])
-    seeds = loop.check_resume(out, record, cfg, args.seeds)
+    seeds = check_resume(out, record, cfg, args.seeds)
     return cfg, seeds, record
 
 
@@ -307,8 +303,8 @@ def _resume_command(out: pathlib.Path) -> str:
     return shlex.join([sys.executable, str(SCRIPT), "--resume", str(out.absolute())])
 
 
-def _run(argv, stop: loop.StopFlag | None = None) -> int:
-    stop = stop or loop.StopFlag(PROG)
+def _run(argv, stop: StopFlag | None = None, builders: loop.Builders = loop.Builders()) -> int:
+    stop = stop or StopFlag(PROG)
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -334,13 +330,13 @@ def _run(argv, stop: loop.StopFlag | None = None) -> int:
         return next((v for v in (getattr(args, name), saved.get(name)) if v is not None), default)
 
     command = [PROG, *(sys.argv[1:] if argv is None else list(argv))]
-    opts = loop.RunOptions(checkpoint_every=given("checkpoint_every", cfg.eval_every),
+    opts = RunOptions(checkpoint_every=given("checkpoint_every", cfg.eval_every),
                            keep=given("keep_checkpoints", 3), command=command, videos=given("videos", 1),
                            seed_layout=given("seed_layout", "chunks"),
                            protocol_episodes=given("protocol_episodes", 0))
     try:
-        loop.run(cfg, out, seeds, opts, record=record, preset=args.preset or "paper", stop=stop)
-    except loop.RunFolderExists as e:
+        loop.run(cfg, out, seeds, opts, record=record, preset=args.preset or "paper", stop=stop, builders=builders)
+    except RunFolderExists as e:
         raise UsageError(f"{e}; pass --resume to continue it, or another --out") from None
     return EXIT_OK
 
@@ -377,22 +373,23 @@ def _one_line(text: str) -> str:
                    else ch for ch in text)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, builders: loop.Builders = loop.Builders()) -> int:
     """The command line; returns the exit status: 0 done, 2 bad input, 3 non-finite values,
-    130 after SIGINT, 143 after SIGTERM (see --help)."""
+    130 after SIGINT, 143 after SIGTERM (see --help). `builders`: the run's trainer factories
+    (`vtjax.loop.Builders`; tests pass stand-ins)."""
     enable_compilation_cache()
-    stop = loop.StopFlag(PROG)
+    stop = StopFlag(PROG)
     old_handlers = stop.install()
     try:
         with _QuietOrbaxFailures():
-            return _run(argv, stop)
-    except UsageError as e:
+            return _run(argv, stop, builders)
+    except (UsageError, ConfigError) as e:
         print(f"{PROG}: error: {_one_line(str(e))}", file=sys.stderr)
         return EXIT_USAGE
-    except loop.NonFinite as e:
+    except NonFinite as e:
         print(f"{PROG}: error: {_one_line(str(e))}", file=sys.stderr)
         return EXIT_NONFINITE
-    except loop.Stopped as e:
+    except Stopped as e:
         name = signal.Signals(e.signum).name
         if e.step is None:
             done = ("nothing was trained yet; resume with: " + _resume_command(e.out) if e.out is not None

@@ -33,13 +33,13 @@ import subprocess
 import sys
 
 from vtjax.cli import Parser, UsageError, count, script_main, write_atomic
+from vtjax.config import TASKS
 from vtjax.runfolders import (CHECKPOINT_DIR, COLUMN_BY_KEY, COLUMNS, EVAL_FILE, EVALUATION_FILE, PAPER, POLICY_FILE,
                               PROTOCOL_FILE, PROTOCOL_LABELS, TASK_LABELS, Run, find_runs)
 
 HERE = pathlib.Path(__file__).resolve().parent
 
 PROG = "table1.py"
-TASKS = ("tactile_reach", "door", "tactile_lift")
 ROWS = ("training", "same", "dr_dynamics", "dr_visual")
 DASH = "—"
 

@@ -1,4 +1,4 @@
-"""vtjax.checkpoint: orbax round trips of TrainState-like pytrees, keep-last-K, bad folders, configs."""
+"""vtjax.checkpoint: orbax round trips of TrainState-like pytrees, keep-last-K, bad folders, config.json."""
 
 import dataclasses
 import pathlib
@@ -11,8 +11,6 @@ import pytest
 from flax import struct
 
 from vtjax import checkpoint as ckpt
-from vtjax.agents.config import VARIANTS, AgentConfig
-from vtjax.train import TrainConfig
 
 # A failed restore leaves orbax coroutines that are collected later, in whichever test runs then.
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
@@ -175,47 +173,6 @@ def test_template_of_another_shape_raises_checkpoint_error(tmp_path):
                                                                      "img": jnp.zeros((2, 6, 6, 1), jnp.uint8)}))
         with pytest.raises(ckpt.CheckpointError, match="unreadable"):
             c.restore(wrong)
-
-
-def test_train_config_round_trips_through_json_dicts():
-    cfg = TrainConfig(task="door", sensors=("camera", "proprio"), num_envs=2, seed=3,
-                      agent=dataclasses.replace(VARIANTS["drtd3"], batch_size=8))
-    d = ckpt.config_to_dict(cfg)
-    assert d["agent"]["stddev_schedule"] == list(cfg.agent.stddev_schedule)
-    assert ckpt.config_from_dict(d) == cfg
-
-
-def test_config_from_dict_rejects_unknown_fields_and_bad_types():
-    with pytest.raises(ValueError, match="unknown train config fields"):
-        ckpt.config_from_dict({"tsak": "door"})
-    with pytest.raises(ValueError, match="unknown agent config fields"):
-        ckpt.config_from_dict({"agent": {"btach_size": 3}})
-    with pytest.raises(ValueError, match="agent.batch_size"):
-        ckpt.config_from_dict({"agent": {"batch_size": "many"}})
-
-
-@pytest.mark.parametrize("value, tp, expected", [
-    ("3", int, 3), ("5e5", int, 500_000), ("500_000", int, 500_000), (4.0, int, 4),
-    ("0.5", float, 0.5), (2, float, 2.0), ("true", bool, True), ("off", bool, False),
-    ("none", str | None, None), ("visual", str | None, "visual"), (None, str | None, None),
-    ("1,0.1,1000", tuple[float, float, int], (1.0, 0.1, 1000)),
-    ([1, 0.5, 10], tuple[float, float, int], (1.0, 0.5, 10)),
-    ("camera,proprio", tuple[str, ...], ("camera", "proprio")),
-])
-def test_coerce_parses_each_field_type(value, tp, expected):
-    out = ckpt.coerce(value, tp, "f")
-    assert out == expected and type(out) is type(expected)
-
-
-@pytest.mark.parametrize("value, tp", [("x", int), ("1.5", int), (True, int), ("maybe", bool), (1, bool),
-                                       (3, str), ("1,2", tuple[float, float, int]), ("nan?", float)])
-def test_coerce_rejects_values_of_the_wrong_type(value, tp):
-    with pytest.raises(ValueError, match="^f: expected"):
-        ckpt.coerce(value, tp, "f")
-
-
-def test_field_types_cover_every_agent_field():
-    assert set(ckpt.field_types(AgentConfig)) == {f.name for f in dataclasses.fields(AgentConfig)}
 
 
 def test_read_run_config_errors_name_the_folder(tmp_path):

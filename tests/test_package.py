@@ -5,6 +5,8 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
+
 
 def test_import_prints_nothing_on_stdout():
     # mujoco-mjx prints "Failed to import warp: ..." on stdout when Warp is absent (as here);
@@ -53,12 +55,13 @@ def _imports(path: pathlib.Path, top_level_only: bool):
             yield from ((n.module, a.name) for a in n.names)
 
 
-def test_the_library_has_no_import_cycles():
+@pytest.mark.parametrize("top_level_only", [True, False], ids=["on import", "also inside functions"])
+def test_the_library_has_no_import_cycles(top_level_only):
     mods = _modules("vtjax")
     graph = {}
     for m, path in mods.items():
         targets = {f"{mod}.{name}" if name and f"{mod}.{name}" in mods else mod
-                   for mod, name in _imports(path, top_level_only=True)}
+                   for mod, name in _imports(path, top_level_only=top_level_only)}
         # A submodule importing its own package (`import vtjax` in vtjax.train) is no cycle.
         graph[m] = {t for t in targets if t in mods and t != m and not m.startswith(t + ".")}
     assert graph["vtjax.envs.base"] >= {"vtjax.envs.dr", "vtjax.render"}  # the graph is read, not empty

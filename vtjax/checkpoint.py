@@ -1,10 +1,13 @@
-"""Checkpoints of a whole TrainState, and the run folder's config, with orbax.
+"""Checkpoints of a whole TrainState with orbax, and the reading of a run folder's config.json.
 
     ckpts = Checkpoints(run_dir / "checkpoints", keep=3)
     ckpts.save(int(ts.step), ts, meta={"wall_s": 12.0})
     template = jax.eval_shape(trainer.init, jax.random.key(0))
     ts, meta = ckpts.restore(template)                 # the newest complete step
-    loaded = load_agent(run_dir)                       # config, trainer, agent, step
+    record = read_run_config(run_dir)                  # config.json, parsed
+
+An agent with its config and trainer (`load_agent`) and the policy file (`save_policy`,
+`load_policy`) are `vtjax.policy`'s; the config's JSON form is `vtjax.config`'s.
 
 Atomicity is orbax's commit protocol: a step is written under a temporary name
 (``<step>.orbax-checkpoint-tmp``) and renamed into place once every item is on disk, so a step
@@ -32,10 +35,8 @@ import dataclasses
 import json
 import math
 import pathlib
-import types
-import typing
 import zlib
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -43,9 +44,8 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from vtjax.agents import replay
-from vtjax.agents.config import VARIANTS, AgentConfig
-from vtjax._checks import field_types, is_int
-from vtjax.runfolders import CHECKPOINT_DIR, CONFIG_FILE, POLICY_FILE, seed_dir
+from vtjax._checks import is_int
+from vtjax.runfolders import CHECKPOINT_DIR, CONFIG_FILE, POLICY_FILE
 
 _COMMITTED = "_CHECKPOINT_METADATA"  # written into a step folder before orbax renames it into place
 
@@ -81,7 +81,7 @@ def _keys_to_data(tree):
     return jax.tree_util.tree_map_with_path(convert, tree), impls
 
 
-def _leaf_name(path) -> str:
+def leaf_name(path) -> str:
     """A leaf's path as "buffer/frames/camera", the same for a dataclass and for the nested
     dicts that orbax restores without a template."""
     parts = []
@@ -100,7 +100,7 @@ def _checksums(tree) -> dict:
     def crc(x) -> int:
         return zlib.crc32(np.ascontiguousarray(np.asarray(x)).view(np.uint8).reshape(-1))
 
-    return {_leaf_name(path): crc(x) for path, x in jax.tree_util.tree_leaves_with_path(tree)}
+    return {leaf_name(path): crc(x) for path, x in jax.tree_util.tree_leaves_with_path(tree)}
 
 
 def _verify(restored, expected: dict) -> None:
@@ -113,7 +113,7 @@ def _verify(restored, expected: dict) -> None:
             raise ValueError(f"checksum mismatch in leaf {name}: the saved bytes changed after the commit")
 
 
-def _abstract(tree):
+def abstract(tree):
     """ShapeDtypeStructs of `tree` (arrays or abstract values), key leaves as their key_data."""
     def leaf(x):
         if _is_key(x):
@@ -308,7 +308,7 @@ class Checkpoints:
     def _restore_items(self, step, **templates) -> tuple[dict, dict]:
         step = self._step(step)
         meta = self.read_meta(step)
-        args = {name: ocp.args.StandardRestore(_abstract(t)) for name, t in templates.items()}
+        args = {name: ocp.args.StandardRestore(abstract(t)) for name, t in templates.items()}
         try:
             restored = self._manager.restore(step, args=ocp.args.Composite(**args))
             out = {}
@@ -383,124 +383,7 @@ def _check_like(restored, template) -> None:
     jax.tree_util.tree_map_with_path(check, restored, template)
 
 
-# ---------------------------------------------------------------------- run configs
-
-def config_to_dict(cfg) -> dict:
-    """A TrainConfig as JSON-ready dict; the agent's fields under "agent"."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg)))
-
-
-def _type_name(tp) -> str:
-    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
-
-
-def coerce(value, tp, name: str):
-    """`value` (a JSON value, or a string from the command line) as a field of type `tp`.
-
-    Raises ValueError naming the field, the expected type and the value.
-    """
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    bad = ValueError(f"{name}: expected {_type_name(tp)}, got {value!r}")
-    if origin in (types.UnionType, typing.Union):
-        if type(None) in args and (value is None or (isinstance(value, str) and value.lower() in ("none", "null"))):
-            return None
-        for arg in args:
-            if arg is not type(None):
-                try:
-                    return coerce(value, arg, name)
-                except ValueError:
-                    pass
-        raise bad
-    if origin is tuple:
-        if isinstance(value, str):
-            text = value.strip()
-            if text.startswith("["):
-                try:
-                    value = json.loads(text)
-                except json.JSONDecodeError:
-                    raise bad from None
-            else:
-                value = [v.strip() for v in text.strip("()").split(",") if v.strip()]
-        if not isinstance(value, (list, tuple)):
-            raise bad
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(coerce(v, args[0], name) for v in value)
-        if len(value) != len(args):
-            raise ValueError(f"{name}: expected {len(args)} values ({_type_name(tp)}), got {value!r}")
-        return tuple(coerce(v, a, name) for v, a in zip(value, args))
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.lower() in ("true", "false", "yes", "no", "on", "off", "1", "0"):
-            return value.lower() in ("true", "yes", "on", "1")
-        raise bad
-    if tp is int:
-        if isinstance(value, bool):
-            raise bad
-        if isinstance(value, int):
-            return value
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-        if isinstance(value, str):
-            try:
-                return int(value)
-            except ValueError:
-                try:
-                    f = float(value)
-                except ValueError:
-                    raise bad from None
-                if math.isfinite(f) and f.is_integer():
-                    return int(f)
-        raise bad
-    if tp is float:
-        if isinstance(value, bool):
-            raise bad
-        if isinstance(value, (int, float)):
-            return float(value)
-        if isinstance(value, str):
-            try:
-                return float(value)
-            except ValueError:
-                raise bad from None
-        raise bad
-    if tp is str:
-        if isinstance(value, str):
-            return value
-        raise bad
-    raise ValueError(f"{name}: fields of type {_type_name(tp)} cannot be set")
-
-
-def agent_from_dict(d: dict, base: AgentConfig | None = None) -> AgentConfig:
-    """An AgentConfig from `d`'s fields over `base` (default: the variant named in `d`)."""
-    if not isinstance(d, dict):
-        raise ValueError(f"agent config must be a JSON object, got {d!r}")
-    types_ = field_types(AgentConfig)
-    unknown = sorted(set(d) - set(types_))
-    if unknown:
-        raise ValueError(f"unknown agent config fields {unknown}; valid fields: {', '.join(types_)}")
-    if base is None:
-        variant = d.get("variant", "mp_drqv2")
-        if variant not in VARIANTS:
-            raise ValueError(f"unknown agent variant {variant!r}; valid variants: {', '.join(VARIANTS)}")
-        base = VARIANTS[variant]
-    return dataclasses.replace(base, **{k: coerce(v, types_[k], f"agent.{k}") for k, v in d.items()})
-
-
-def config_from_dict(d: dict):
-    """A TrainConfig from a dict of its fields (as `config_to_dict` writes); missing ones default."""
-    from vtjax.train import TrainConfig
-
-    if not isinstance(d, dict):
-        raise ValueError(f"train config must be a JSON object, got {d!r}")
-    types_ = field_types(TrainConfig)
-    unknown = sorted(set(d) - set(types_))
-    if unknown:
-        raise ValueError(f"unknown train config fields {unknown}; valid fields: {', '.join(types_)}")
-    fields = {k: coerce(v, types_[k], k) for k, v in d.items() if k != "agent"}
-    if "agent" in d:
-        fields["agent"] = agent_from_dict(d["agent"])
-    return TrainConfig(**fields)
-
+# ---------------------------------------------------------------------- the run folder's config.json
 
 def read_run_config(run_dir: str | pathlib.Path) -> dict:
     """The parsed config.json of a run folder; CheckpointError if it is missing or unreadable."""
@@ -518,101 +401,18 @@ def read_run_config(run_dir: str | pathlib.Path) -> dict:
     return data
 
 
-class LoadedAgent(NamedTuple):
-    config: Any  # TrainConfig
-    trainer: Any  # vtjax.train.Trainer: .evaluate(agent, key), .env
-    agent: Any  # drqv2.AgentState
-    step: int
+_MOVED = {"LoadedAgent": "vtjax.policy", "load_agent": "vtjax.policy", "save_policy": "vtjax.policy",
+          "load_policy": "vtjax.policy"}
 
 
-def load_agent(run_dir: str | pathlib.Path, step: int | None = None, seed: int | None = None) -> LoadedAgent:
-    """The agent of a run folder's newest checkpoint (or `step`) of `seed` (needed only when the
-    run has several seeds), with its config and a trainer.
+def __getattr__(name: str):
+    # The names README.md documents here keep working; importing on use keeps this module below vtjax.policy.
+    if name in _MOVED:
+        import importlib
 
-        loaded = load_agent("runs/tactile_reach-mp_drqv2-20250101-120000")
-        result = loaded.trainer.evaluate(loaded.agent, jax.random.key(0))   # per-episode arrays
-
-    Only the agent is read, not the replay.
-    """
-    from vtjax.train import make_train
-
-    run_dir = pathlib.Path(run_dir)
-    data = read_run_config(run_dir)
-    try:
-        cfg = config_from_dict(data["config"])
-    except (ValueError, TypeError) as e:
-        raise CheckpointError(f"{run_dir / CONFIG_FILE}: {e}") from None
-    seeds = data.get("seeds") or [cfg.seed]
-    if seed is None and len(seeds) > 1:
-        raise CheckpointError(f"{run_dir} holds seeds {seeds}; pass seed= one of them")
-    seed = seeds[0] if seed is None else seed
-    if seed not in seeds:
-        raise CheckpointError(f"{run_dir} has no seed {seed}; its seeds: {seeds}")
-    cfg = dataclasses.replace(cfg, seed=seed)
-    trainer = make_train(cfg)
-    template = jax.eval_shape(trainer.init, jax.random.key(cfg.seed)).agent
-    with Checkpoints(seed_dir(run_dir, seed) / CHECKPOINT_DIR, create=False) as ckpts:
-        agent, meta = ckpts.restore_agent(template, step)
-    return LoadedAgent(config=cfg, trainer=trainer, agent=agent, step=int(meta["step"]))
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def save_policy(path: str | pathlib.Path, agent, step: int) -> None:
-    """Writes what evaluation needs of `agent` (its encoder and actor variables) and `step` to
-    one .npz file, atomically: a crash mid-write leaves the previous file, never a partial one.
-
-    A fraction of a whole checkpoint (TactileReach, camera + tactile: 19 MiB against 152 MiB for
-    the agent with its critic and Adam states), for runs that keep no checkpoints
-    (run.py --checkpoint-every 0). `load_policy` reads it back.
-    """
-    from vtjax.agents.drqv2 import policy_only
-
-    path = pathlib.Path(path)
-    arrays = {"step": np.asarray(int(step), np.int64)}
-    for leaf_path, x in jax.tree_util.tree_leaves_with_path(jax.device_get(policy_only(agent).params)):
-        arrays[_leaf_name(leaf_path)] = np.asarray(x)  # "encoder/params/...", "actor/params/..."
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-    tmp.replace(path)
-
-
-def load_policy(path: str | pathlib.Path, template_agent) -> tuple[Any, int]:
-    """(agent, step) from a `save_policy` file: `drqv2.policy_only` of an agent, i.e. only the
-    encoder and actor variables (no critic, target or optimiser state), enough for `drqv2.act`
-    and `vtjax.train.evaluate`. `template_agent` gives the structure, shapes and dtypes, e.g.
-    ``jax.eval_shape(trainer.init, key).agent``. CheckpointError when the file is missing,
-    damaged (zip CRC), or does not fit the template (another variant, sensors or image size).
-    """
-    import zipfile
-
-    from vtjax.agents.drqv2 import policy_only
-
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"no policy file {path}")
-    template = policy_only(template_agent)
-
-    def leaf(leaf_path, t):
-        name = _leaf_name(leaf_path)
-        if name not in arrays:
-            raise ValueError(f"it has no array {name}; was it saved for another variant?")
-        x = arrays[name]
-        if x.shape != tuple(t.shape) or x.dtype != t.dtype:
-            raise ValueError(f"{name} is {x.dtype}{list(x.shape)}, the config needs "
-                             f"{t.dtype}{list(t.shape)} (another variant, sensors or image size?)")
-        # Committed, as a trained agent's arrays are: the same lowered evaluation program.
-        return jax.device_put(x, jax.sharding.SingleDeviceSharding(jax.devices()[0]))
-
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {name: data[name] for name in data.files}  # reads every member, checking its CRC
-        params = jax.tree_util.tree_map_with_path(leaf, template.params)
-        step = int(arrays["step"])
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as e:
-        raise CheckpointError(f"cannot read policy file {path}: {type(e).__name__}: {e}") from None
-    return template.replace(params=params), step
-
-
-__all__ = ["CHECKPOINT_DIR", "CONFIG_FILE", "POLICY_FILE", "CheckpointError", "Checkpoints", "LoadedAgent",
-           "agent_from_dict", "coerce", "config_from_dict", "config_to_dict", "field_types", "load_agent",
-           "load_policy", "read_run_config", "save_policy"]
+__all__ = ["CHECKPOINT_DIR", "CONFIG_FILE", "POLICY_FILE", "CheckpointError", "Checkpoints", "abstract", "leaf_name",
+           "read_run_config"]

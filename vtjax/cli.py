@@ -1,8 +1,9 @@
 """What the experiments/ scripts share: the usage error and the parser that raises it, count
 arguments, --set overrides, atomic writes and the persistent compilation cache.
 
-A script catches `UsageError` in its main and prints it as one line ``<prog>: error: ...``
-with exit status 2, so bad input never reaches a traceback.
+A script catches `UsageError` (its own bad input) and `vtjax.config.ConfigError` (a config the
+library refuses) in its main and prints it as one line ``<prog>: error: ...`` with exit status
+2, so bad input never reaches a traceback.
 """
 
 from __future__ import annotations
@@ -14,9 +15,7 @@ import pathlib
 import sys
 from collections.abc import Callable
 
-from vtjax.agents.config import AgentConfig
-from vtjax.checkpoint import coerce, field_types
-from vtjax.train import TrainConfig
+from vtjax.config import AgentConfig, ConfigError, TrainConfig, coerce, field_types
 
 TRAIN_TYPES = field_types(TrainConfig)
 AGENT_TYPES = field_types(AgentConfig)
@@ -37,13 +36,13 @@ class Parser(argparse.ArgumentParser):
 def script_main(prog: str, run: Callable[[list[str] | None], int], argv: list[str] | None = None,
                 interrupted: str = "interrupted") -> int:
     """A script's exit status: run(argv)'s; --help's 0 (argparse's SystemExit); 2 after a
-    UsageError, printed as one ``<prog>: error: ...`` line; 130 after Ctrl-C, printed as
-    ``<prog>: <interrupted>``."""
+    UsageError or ConfigError, printed as one ``<prog>: error: ...`` line; 130 after Ctrl-C,
+    printed as ``<prog>: <interrupted>``."""
     try:
         return run(argv)
     except SystemExit as e:
         return int(e.code or 0)
-    except UsageError as e:
+    except (UsageError, ConfigError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 from flax import struct
 
 import vtjax
-from vtjax.agents.config import VECTOR_SENSORS
+from vtjax.config import VECTOR_SENSORS
 from vtjax.envs import scenes
 
 try:

@@ -42,7 +42,7 @@ class Column:
     group: str  # the paper's sensor group heading
     title: str  # the paper's column heading
     sensors: tuple[str, ...]
-    variant: str  # agent variant of vtjax.agents.config.VARIANTS (mp_drqv2 for the DR columns)
+    variant: str  # agent variant of vtjax.config.VARIANTS (mp_drqv2 for the DR columns)
     train_dr: str | None
 
 

@@ -29,33 +29,8 @@ from flax import struct
 import vtjax
 from vtjax.agents import drqv2, frame_stack, replay
 from vtjax.agents.augment import camera_dropout
-from vtjax.agents.config import AgentConfig, make_config, validate
-from vtjax._checks import field_types, is_int
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """A training run: the env, the agent, and how collection and evaluation are laid out."""
-
-    task: str = "tactile_reach"
-    sensors: tuple[str, ...] = ("camera", "tactile", "proprio")
-    agent: AgentConfig = dataclasses.field(default_factory=lambda: make_config("mp_drqv2"))
-    # "flag": the help of a positive-int command-line flag of experiments/run.py (--num-envs, ...).
-    num_envs: int = dataclasses.field(default=1, metadata={"flag": "parallel training envs"})
-    horizon: int = dataclasses.field(default=500, metadata={"flag": "control steps per episode"})
-    image_size: int = dataclasses.field(
-        default=84, metadata={"flag": "camera and tactile image side in pixels, at least 16"})
-    chunk_steps: int = dataclasses.field(default=500, metadata={
-        "flag": "iterations (each: one step of every env) per compiled chunk: one metrics row, and the "
-                "granularity of evaluation and checkpoints"})
-    eval_every: int = dataclasses.field(
-        default=10_000, metadata={"flag": "agent steps between evaluations, checked at chunk ends"})
-    eval_episodes: int = dataclasses.field(default=5, metadata={"flag": "episodes per evaluation"})
-    seed: int = 0
-
-    @property
-    def steps(self) -> int:
-        return self.agent.num_train_steps
+from vtjax._checks import is_int
+from vtjax.config import TrainConfig, validate
 
 
 def replay_slots(cfg: TrainConfig) -> int:
@@ -67,68 +42,6 @@ def replay_slots(cfg: TrainConfig) -> int:
     iterations = -(-cfg.steps // (n * cfg.chunk_steps)) * cfg.chunk_steps
     written = 1 + iterations + -(-iterations // cfg.horizon)
     return min(a.replay_capacity // n, max(written + 1, a.frame_stack + a.nstep + 1))
-
-
-def check_config(cfg: TrainConfig) -> None:
-    """Raises ValueError for an inconsistent run; names the problem and the valid values."""
-    if cfg.task not in vtjax.TASKS:
-        raise ValueError(f"unknown task {cfg.task!r}; valid tasks: {', '.join(vtjax.TASKS)}")
-    validate(cfg.agent, cfg.sensors)
-    for name in ("num_envs", "horizon", "image_size", "chunk_steps", "eval_every", "eval_episodes"):
-        value = getattr(cfg, name)
-        if not is_int(value, 1):
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    if cfg.agent.num_train_steps <= 0:
-        raise ValueError(f"steps must be positive, got {cfg.agent.num_train_steps}")
-    every, n = cfg.agent.update_every_steps, cfg.num_envs
-    if n % every and every % n:
-        raise ValueError(f"num_envs ({n}) must divide or be a multiple of update_every_steps ({every}) so the "
-                         "update-to-data ratio stays exact")
-    if cfg.image_size < 16:
-        raise ValueError(f"image_size must be at least 16 pixels for the DrQ-v2 encoder, got {cfg.image_size}")
-    _check_ranges(cfg)
-
-
-INT32_MAX = 2**31 - 1  # step counters and sizes are int32 on the device
-_POSITIVE_AGENT_INTS = ("feature_dim", "hidden_dim", "batch_size", "update_every_steps", "replay_capacity",
-                        "num_train_steps")
-
-
-def _check_ranges(cfg: TrainConfig) -> None:
-    """Ranges, finiteness and the int32 limits of the device's counters: cheap, so a bad value
-    never costs a compile."""
-    a = cfg.agent
-
-    def need(ok: bool, message: str) -> None:
-        if not ok:
-            raise ValueError(message)
-
-    for types_, obj, prefix in ((field_types(TrainConfig), cfg, ""), (field_types(AgentConfig), a, "agent.")):
-        for name, tp in types_.items():
-            value = getattr(obj, name)
-            if tp is int:
-                need(-INT32_MAX <= value <= INT32_MAX, f"{prefix}{name} must be at most {INT32_MAX}, got {value}")
-            elif tp is float:
-                need(math.isfinite(value), f"{prefix}{name} must be a finite number, got {value}")
-    for name in _POSITIVE_AGENT_INTS:
-        need(getattr(a, name) > 0, f"agent.{name} must be a positive integer, got {getattr(a, name)}")
-    need(a.lr > 0, f"agent.lr must be positive, got {a.lr}")
-    need(0 < a.discount <= 1, f"agent.discount must be in (0, 1], got {a.discount}")
-    init_std, final_std, duration = a.stddev_schedule
-    need(all(math.isfinite(v) and v >= 0 for v in (init_std, final_std)) and 0 < duration <= INT32_MAX,
-         f"agent.stddev_schedule must be (init >= 0, final >= 0, duration >= 1), got {a.stddev_schedule}")
-    need(a.stddev_clip >= 0, f"agent.stddev_clip must be >= 0, got {a.stddev_clip}")
-    need(a.num_seed_frames >= 0, f"agent.num_seed_frames must be >= 0, got {a.num_seed_frames}")
-    need(a.shift_pad >= 0, f"agent.shift_pad must be >= 0, got {a.shift_pad}")
-    need(0 <= cfg.seed <= INT32_MAX, f"seed must be in [0, {INT32_MAX}], got {cfg.seed}")
-    need(cfg.image_size <= 1024, f"image_size must be at most 1024 pixels (vtjax.make's limit), got {cfg.image_size}")
-    per_chunk = cfg.chunk_steps * cfg.num_envs
-    need(cfg.steps + per_chunk <= INT32_MAX,
-         f"steps ({cfg.steps}) plus one chunk ({per_chunk}) must stay below {INT32_MAX} (an int32 step counter)")
-    per_env = a.replay_capacity // cfg.num_envs
-    need(per_env > a.frame_stack + a.nstep,
-         f"agent.replay_capacity {a.replay_capacity} leaves {per_env} slots per env for {cfg.num_envs} envs; "
-         f"each env needs more than frame_stack + nstep = {a.frame_stack + a.nstep}")
 
 
 @struct.dataclass
@@ -179,7 +92,7 @@ def make_train(cfg: TrainConfig) -> Trainer:
     so a second run of the same config in one process reuses the compiled programs: a fresh
     trace can lower to differently named functions, which the persistent cache would miss.
     """
-    check_config(cfg)
+    validate(cfg)
     return _memoised(_make_train, cfg)._replace(config=cfg)
 
 

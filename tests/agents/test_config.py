@@ -2,7 +2,7 @@ import dataclasses
 
 import pytest
 
-from vtjax.agents.config import DEFAULT_SENSORS, VARIANTS, AgentConfig, make_config, validate
+from vtjax.config import DEFAULT_SENSORS, VARIANTS, AgentConfig, make_config, validate
 
 VTP = ("camera", "tactile", "proprio")
 
@@ -71,7 +71,7 @@ def test_make_config_applies_overrides():
 def test_unknown_variant_name_lists_the_valid_names():
     with pytest.raises(ValueError, match="unknown agent variant 'mp_drqv3'.*mp_drqv2_tac_gate"):
         make_config("mp_drqv3")
-    with pytest.raises(ValueError, match="unknown variant name.*sp_drqv2"):
+    with pytest.raises(ValueError, match="unknown agent variant 'custom'.*sp_drqv2"):
         validate(dataclasses.replace(AgentConfig(), variant="custom"), VTP)
 
 
@@ -84,7 +84,7 @@ def test_unknown_variant_name_lists_the_valid_names():
         ("mp_drqv2_cam_drop", ("tactile", "proprio"), "camera_dropout needs the 'camera' sensor"),
         ("mp_drqv2_no_tac_aug", ("camera", "proprio"), "tactile_aug=False .* needs the 'tactile' sensor"),
         ("mp_drqv2", ("proprio",), "needs an image sensor"),
-        ("mp_drqv2", ("camera", "sonar"), r"unknown sensors \['sonar'\]; valid sensors: camera, tactile, proprio"),
+        ("mp_drqv2", ("camera", "sonar"), r"unknown sensor\(s\) \['sonar'\]; valid sensors: camera, tactile, proprio"),
     ],
 )
 def test_incompatible_sensors_are_rejected(variant, sensors, message):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vtjax.agents import drqv2, make_config, replay
-from vtjax.agents.config import validate
+from vtjax.config import validate
 
 from .conftest import ACTION_SIZE
 

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vtjax import checkpoint
+from vtjax import policy
 from vtjax.agents import drqv2, frame_stack, make_config, replay
 
 SPEC = {"proprio": jax.ShapeDtypeStruct((14,), jnp.float32), "object": jax.ShapeDtypeStruct((6,), jnp.float32),
@@ -69,9 +69,9 @@ def test_updates_on_replay_batches_fit_the_critic_and_move_the_actor(agent, conf
 
 def test_policy_file_round_trips_without_encoder_arrays(agent, tmp_path):
     path = tmp_path / "policy.npz"
-    checkpoint.save_policy(path, agent, step=7)
+    policy.save_policy(path, agent, step=7)
     assert not [n for n in np.load(path).files if n.startswith("encoder")]
-    loaded, step = checkpoint.load_policy(path, agent)
+    loaded, step = policy.load_policy(path, agent)
     assert step == 7
     obs = {"proprio": jnp.ones((3, 14)), "object": jnp.ones((3, 6)), "contact": jnp.zeros(3, bool)}
     np.testing.assert_array_equal(drqv2.act(loaded, obs, 0, jax.random.key(0), True),

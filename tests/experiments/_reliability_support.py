@@ -80,13 +80,13 @@ FAULTS: dict = {}
 
 
 def fake_make_train(cfg):
-    """make_train's interface (check_config included) over a few numbers, so the host loop runs
-    in milliseconds. Deterministic: a resume continues the same trajectory."""
+    """make_train's interface (its config validation included) over a few numbers, so the host
+    loop runs in milliseconds. Deterministic: a resume continues the same trajectory."""
     from flax import struct
 
-    from vtjax.train import check_config
+    from vtjax.config import validate
 
-    check_config(cfg)
+    validate(cfg)
 
     @struct.dataclass
     class TS:
@@ -141,6 +141,16 @@ def fake_make_multi_seed(trainer, seeds: int, layout: str = "chunks"):
         return stack_seeds([trainer.train_chunk(seed_slice(stacked, i)) for i in range(seeds)])
 
     return MultiSeedTrainer(trainer=trainer, seeds=seeds, init=None, train_chunk=train_chunk, evaluate=None)
+
+
+def fake_builders():
+    """vtjax.loop.Builders of the stand-in: what run.main(..., builders=...) trains."""
+    from vtjax.loop import Builders
+
+    return Builders(make_train=fake_make_train, make_multi_seed=fake_make_multi_seed)
+
+
+FAKE = fake_builders()
 
 
 FAST = ["--chunk-steps", "20", "--eval-every", "40", "--eval-episodes", "3", "--image-size", "16", "--horizon", "10",

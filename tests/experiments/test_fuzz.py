@@ -26,9 +26,9 @@ from hypothesis import strategies as st
 
 import vtjax
 from vtjax import checkpoint as ckpt
+from vtjax import config as config_lib
 from vtjax import loop
-from vtjax.agents.config import COMPUTE_DTYPES, OBSERVATIONS, SENSORS, VARIANTS, AgentConfig
-from vtjax.train import TrainConfig
+from vtjax.config import COMPUTE_DTYPES, OBSERVATIONS, SENSORS, VARIANTS, AgentConfig, TrainConfig
 
 
 def _load_support():
@@ -50,8 +50,8 @@ FUZZ = settings(deadline=None, database=None, derandomize=True, print_blob=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                        HealthCheck.filter_too_much])
 TRIED: collections.Counter = collections.Counter()  # hostile inputs tried, per test (printed at the end)
-TRAIN_FIELDS = ckpt.field_types(TrainConfig)
-AGENT_FIELDS = ckpt.field_types(AgentConfig)
+TRAIN_FIELDS = config_lib.field_types(TrainConfig)
+AGENT_FIELDS = config_lib.field_types(AgentConfig)
 
 
 class Reached(Exception):
@@ -62,11 +62,11 @@ def _never_built(cfg):
     raise Reached(f"make_train reached with {cfg}")
 
 
-def assert_refused(argv, capsys, *watched: pathlib.Path, where: str) -> str:
+def assert_refused(argv, capsys, *watched: pathlib.Path, where: str, builders: loop.Builders) -> str:
     """Exit 2, one 'run.py: error:' line and nothing else, no traceback, watched paths unchanged."""
     before = [support.snapshot(p) for p in watched]
     capsys.readouterr()
-    rc = run.main(list(argv))
+    rc = run.main(list(argv), builders=builders)
     err = capsys.readouterr().err
     lines = [line for line in err.splitlines() if line.strip()]
     assert rc == 2, (argv, err)
@@ -78,8 +78,9 @@ def assert_refused(argv, capsys, *watched: pathlib.Path, where: str) -> str:
 
 
 @pytest.fixture
-def guarded(monkeypatch):
-    monkeypatch.setattr(loop, "make_train", _never_built)
+def guarded():
+    """Builders that fail the test if the run gets as far as building a trainer."""
+    return loop.Builders(make_train=_never_built)
 
 
 # ---------------------------------------------------------------------- value strategies
@@ -97,7 +98,7 @@ non_integral = st.floats(allow_nan=False, allow_infinity=False).filter(lambda f:
 not_an_int_text = st.one_of(
     st.sampled_from(["", " ", "nan", "inf", "-inf", "1e999", "0x10", "ten", "1.5", "1,2", "1/2", "--", "∞", "٣.٥"]),
     non_integral.map(repr),
-    junk_text.filter(lambda t: _rejects(lambda v: ckpt.coerce(v, int, "x"), t)))
+    junk_text.filter(lambda t: _rejects(lambda v: config_lib.coerce(v, int, "x"), t)))
 non_positive = st.integers(max_value=0).map(str)
 too_big = st.integers(min_value=INT32_MAX + 1, max_value=10**30).map(str)
 
@@ -140,7 +141,7 @@ def bad_text_for(name: str, tp):
         return st.one_of(st.sampled_from(["nan", "inf", "-inf", "", "1,5", "one"]),
                          junk_text.filter(lambda t: _rejects(float, t)))
     if tp is bool:
-        return junk_text.filter(lambda t: _rejects(lambda v: ckpt.coerce(v, bool, "x"), t))
+        return junk_text.filter(lambda t: _rejects(lambda v: config_lib.coerce(v, bool, "x"), t))
     if name == "stddev_schedule":
         return st.sampled_from(["1,2", "1,2,3,4", "a,b,c", "1,0.1,2.5", "[1, 0.1]", "[1, 0.1, \"x\"]", "",
                                 "[", "1,nan,100", "-1,0.1,10", "1,0.1,0"])
@@ -229,7 +230,7 @@ def test_fuzzed_command_lines_are_refused_before_anything_is_built(guarded, caps
     bad = [str(afile) if x == "@FILE@/run" else x for x in bad]
     bad = [str(afile / "run") if x == str(afile) and bad[0] == "--out" else x for x in bad]
     argv = ["--out", str(out), *[x for part in valid for x in part], *bad]  # the bad item last: nothing overrides it
-    assert_refused(argv, capsys, work, where="command line")
+    assert_refused(argv, capsys, work, builders=guarded, where="command line")
     assert not out.exists()
 
 
@@ -241,7 +242,8 @@ def test_an_existing_run_folder_is_never_touched_without_resume(guarded, capsys,
     folder = pathlib.Path(tempfile.mkdtemp(dir=tmp_path))
     for name in names:
         (folder / name).write_bytes(content)
-    line = assert_refused(["--out", str(folder), "--steps", "40"], capsys, folder, where="existing folder")
+    line = assert_refused(["--out", str(folder), "--steps", "40"], capsys, folder,
+                          builders=guarded, where="existing folder")
     assert "already exists" in line and "--resume" in line
 
 
@@ -250,7 +252,8 @@ def test_an_existing_run_folder_is_never_touched_without_resume(guarded, capsys,
 VALID_MAKE = {"task": st.sampled_from(vtjax.TASKS),
               "sensors": st.sampled_from(["proprio", ("camera", "proprio"), "camera,tactile", ["tactile"]]),
               "dr": st.sampled_from([None, "dynamics", ("visual",), "dynamics,visual"]),
-              "horizon": st.integers(1, 1000), "image_size": st.integers(8, 1024),
+              "horizon": st.integers(1, 1000),
+              "image_size": st.integers(config_lib.MIN_IMAGE_SIZE, config_lib.MAX_IMAGE_SIZE),
               "camera": st.sampled_from(["agentview", "frontview"])}
 anything = st.one_of(st.none(), st.booleans(), st.integers(), st.floats(), junk_text,
                      st.lists(st.one_of(st.integers(), junk_text), max_size=3), st.dictionaries(junk_text, st.integers(),
@@ -266,7 +269,8 @@ BAD_MAKE = {
                     st.integers(), junk_text.filter(lambda t: any(d not in ("dynamics", "visual")
                                                                   for d in t.replace("+", ",").split(",") if d))),
     "horizon": st.one_of(st.integers(max_value=0), st.floats(), st.booleans(), junk_text, st.none()),
-    "image_size": st.one_of(st.integers(max_value=7), st.integers(min_value=1025), st.floats(), st.booleans(),
+    "image_size": st.one_of(st.integers(max_value=config_lib.MIN_IMAGE_SIZE - 1),
+                            st.integers(min_value=config_lib.MAX_IMAGE_SIZE + 1), st.floats(), st.booleans(),
                             junk_text, st.none()),
     "camera": anything.filter(lambda v: not (isinstance(v, str) and v in ("agentview", "frontview"))),
 }
@@ -296,12 +300,12 @@ def _bad_json_value(name: str, tp):
     objects = st.dictionaries(st.text(max_size=5), st.integers(), max_size=2)
     if tp is int:
         return st.one_of(st.booleans(), st.none(), lists, objects, non_integral,
-                         junk_text.filter(lambda t: _rejects(lambda v: ckpt.coerce(v, int, "x"), t)))
+                         junk_text.filter(lambda t: _rejects(lambda v: config_lib.coerce(v, int, "x"), t)))
     if tp is float:
         return st.one_of(st.booleans(), st.none(), lists, objects, junk_text.filter(lambda t: _rejects(float, t)))
     if tp is bool:
         return st.one_of(st.integers(), st.none(), lists, objects,
-                         junk_text.filter(lambda t: _rejects(lambda v: ckpt.coerce(v, bool, "x"), t)))
+                         junk_text.filter(lambda t: _rejects(lambda v: config_lib.coerce(v, bool, "x"), t)))
     if name == "stddev_schedule":
         return st.one_of(st.integers(), st.none(), objects, st.lists(st.floats(0, 1), max_size=2),
                          st.lists(st.floats(0, 1), min_size=4, max_size=5), st.just([1, 0.1, "x"]),
@@ -374,7 +378,8 @@ def test_fuzzed_config_files_are_refused_before_anything_is_built(guarded, capsy
     work = pathlib.Path(tempfile.mkdtemp(dir=tmp_path))
     path = work / "c.json"
     path.write_bytes(content)
-    assert_refused(["--config", str(path), "--out", str(work / "run")], capsys, work, where="config file")
+    assert_refused(["--config", str(path), "--out", str(work / "run")], capsys, work,
+                   builders=guarded, where="config file")
     assert not (work / "run").exists()
 
 
@@ -388,19 +393,16 @@ def fake_runs(tmp_path_factory):
     """Stand-in run folders: a tactile_reach run (checkpoints 20, 40, 60), a door run, and the
     tactile_reach run resumed intact to step 100 (what any harmless corruption must still give)."""
     root = tmp_path_factory.mktemp("fake_runs")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(loop, "make_train", support.fake_make_train)
-        for name, extra in (("reach", []), ("door", ["--task", "door"])):
-            assert run.main([*BASE, *extra, "--out", str(root / name)]) == 0
-        shutil.copytree(root / "reach", root / "reach_resumed")
-        assert run.main(["--resume", str(root / "reach_resumed"), "--steps", "100"]) == 0
+    for name, extra in (("reach", []), ("door", ["--task", "door"])):
+        assert run.main([*BASE, *extra, "--out", str(root / name)], builders=support.FAKE) == 0
+    shutil.copytree(root / "reach", root / "reach_resumed")
+    assert run.main(["--resume", str(root / "reach_resumed"), "--steps", "100"], builders=support.FAKE) == 0
     return root
 
 
 @pytest.fixture
-def fake(monkeypatch):
-    monkeypatch.setattr(loop, "make_train", support.fake_make_train)
-    monkeypatch.setattr(loop, "make_multi_seed", support.fake_make_multi_seed)
+def fake():
+    return support.FAKE
 
 
 def _copy(src: pathlib.Path, tmp_path: pathlib.Path) -> pathlib.Path:
@@ -486,7 +488,7 @@ def test_fuzzed_checkpoint_corruption_is_refused_or_harmless(fake, fake_runs, re
         _apply(folder, *op)
     before = support.snapshot(folder)
     capsys.readouterr()
-    rc = run.main(["--resume", str(folder), "--steps", "100"])
+    rc = run.main(["--resume", str(folder), "--steps", "100"], builders=fake)
     err = capsys.readouterr().err
     assert "Traceback" not in err, err
     TRIED["checkpoint corruption"] += 1
@@ -591,10 +593,11 @@ def _mutate(path: pathlib.Path, kind, key, value) -> None:
 def test_fuzzed_run_folder_configs_are_refused_untouched(fake, fake_runs, capsys, tmp_path, mutation):
     kind, key, value = mutation
     if kind == "config_type" and key == "num_train_steps":
-        assume(_rejects(lambda v: ckpt.coerce(v, int, "x"), value))
+        assume(_rejects(lambda v: config_lib.coerce(v, int, "x"), value))
     folder = _copy(fake_runs / "reach", tmp_path)
     _mutate(folder / "config.json", *mutation)
-    line = assert_refused(["--resume", str(folder), "--steps", "100"], capsys, folder, where="run folder config")
+    line = assert_refused(["--resume", str(folder), "--steps", "100"], capsys, folder,
+                          builders=fake, where="run folder config")
     if kind == "other_task":
         assert "does not match this run's state" in line
     if kind == "other_seed":
@@ -605,7 +608,8 @@ def test_fuzzed_run_folder_configs_are_refused_untouched(fake, fake_runs, capsys
 
 def test_resume_of_another_tasks_folder_with_this_task_is_refused(fake, fake_runs, capsys, tmp_path):
     folder = _copy(fake_runs / "door", tmp_path)
-    line = assert_refused(["--resume", str(folder), "--task", "tactile_reach"], capsys, folder, where="other task")
+    line = assert_refused(["--resume", str(folder), "--task", "tactile_reach"], capsys, folder,
+                          builders=fake, where="other task")
     assert "only agent.num_train_steps (the steps) may change" in line and "task: 'door' -> 'tactile_reach'" in line
 
 
@@ -613,14 +617,15 @@ def test_checkpoints_of_another_task_under_this_runs_config_are_refused(fake, fa
     folder = _copy(fake_runs / "reach", tmp_path)
     shutil.rmtree(folder / "seed_0" / "checkpoints")
     shutil.copytree(fake_runs / "door" / "seed_0" / "checkpoints", folder / "seed_0" / "checkpoints")
-    line = assert_refused(["--resume", str(folder), "--steps", "100"], capsys, folder, where="other task")
+    line = assert_refused(["--resume", str(folder), "--steps", "100"], capsys, folder,
+                          builders=fake, where="other task")
     assert "unreadable (corrupted or does not match this run's state)" in line and "fall back to step 40" in line
 
 
 def test_config_of_another_run_into_an_existing_folder_is_refused(guarded, fake_runs, capsys, tmp_path):
     folder = _copy(fake_runs / "reach", tmp_path)
     line = assert_refused(["--config", str(fake_runs / "door" / "config.json"), "--out", str(folder)], capsys,
-                          folder, fake_runs / "door", where="other task")
+                          folder, fake_runs / "door", builders=guarded, where="other task")
     assert "already exists" in line
 
 
@@ -644,7 +649,7 @@ def test_resume_of_a_folder_without_a_usable_checkpoint_is_refused(fake, fake_ru
         (ck / "60").rename(ck / "60.orbax-checkpoint-tmp")
     else:
         (folder / "config.json").unlink()
-    assert fragment in assert_refused(["--resume", str(folder)], capsys, folder, where="no checkpoint")
+    assert fragment in assert_refused(["--resume", str(folder)], capsys, folder, builders=fake, where="no checkpoint")
 
 
 def test_report_how_many_hostile_inputs_were_tried():

@@ -34,6 +34,7 @@ import pytest
 
 from vtjax import checkpoint as ckpt
 from vtjax import loop
+from vtjax import train
 
 
 def _load_support():
@@ -60,15 +61,15 @@ REAL = ["--image-size", "16", "--horizon", "10", "--chunk-steps", "10", "--num-e
 REAL_STEPS = list(range(20, 161, 20))
 
 
-def call(argv, capsys=None):
-    """run.main(argv) in this process: (exit status, stderr)."""
+def call(argv, capsys=None, builders: loop.Builders = loop.Builders()):
+    """run.main(argv, builders) in this process: (exit status, stderr)."""
     if capsys is not None:
         capsys.readouterr()
-        rc = run.main(list(argv))
+        rc = run.main(list(argv), builders=builders)
         return rc, capsys.readouterr().err
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        rc = run.main(list(argv))
+        rc = run.main(list(argv), builders=builders)
     return rc, err.getvalue()
 
 
@@ -77,12 +78,14 @@ def error_lines(err: str) -> list[str]:
 
 
 @pytest.fixture
-def fake(monkeypatch):
-    monkeypatch.setattr(loop, "make_train", support.fake_make_train)
-    monkeypatch.setattr(loop, "make_multi_seed", support.fake_make_multi_seed)
+def fake():
+    """The stand-in's fault hooks (agent step -> fault), cleared around the test; run with FAKE."""
     support.FAULTS.clear()
     yield support.FAULTS
     support.FAULTS.clear()
+
+
+FAKE = support.FAKE
 
 
 # ---------------------------------------------------------------------- SIGINT / SIGTERM (stand-in trainer)
@@ -91,7 +94,7 @@ def fake(monkeypatch):
 def test_signal_finishes_the_chunk_saves_and_names_the_resume_command(fake, capsys, tmp_path, signum, status):
     out = tmp_path / "r"
     fake[60] = ("signal", (signum,))  # arrives while the chunk that ends at step 60 runs
-    rc, err = call([*FAST, "--steps", "120", "--out", str(out)], capsys)
+    rc, err = call([*FAST, "--steps", "120", "--out", str(out)], capsys, FAKE)
     assert rc == status, err
     assert "Traceback" not in err
     (line,) = [x for x in err.splitlines() if x.startswith("run.py: stopped")]
@@ -105,9 +108,9 @@ def test_signal_finishes_the_chunk_saves_and_names_the_resume_command(fake, caps
     command = shlex.split(line.split("resume with: ", 1)[1])
     assert command[:2] == [sys.executable, str(support.SCRIPT)] and command[2:] == ["--resume", str(out.absolute())]
     fake.clear()
-    rc, err = call(command[2:], capsys)
+    rc, err = call(command[2:], capsys, FAKE)
     assert rc == 0, err
-    assert call([*FAST, "--steps", "120", "--out", str(tmp_path / "whole")], capsys)[0] == 0
+    assert call([*FAST, "--steps", "120", "--out", str(tmp_path / "whole")], capsys, FAKE)[0] == 0
     got, want = support.rows(out / "seed_0")[0], support.rows(tmp_path / "whole" / "seed_0")[0]
     assert [support.untimed(r) for r in got] == [support.untimed(r) for r in want]
     assert json.loads((out / "seed_0" / "eval.json").read_text())["per_episode"] == \
@@ -117,29 +120,29 @@ def test_signal_finishes_the_chunk_saves_and_names_the_resume_command(fake, caps
 def test_second_signal_stops_at_once_keeping_the_newest_checkpoint(fake, capsys, tmp_path):
     out = tmp_path / "r"
     fake[60] = ("signal", (signal.SIGINT, signal.SIGINT))
-    rc, err = call([*FAST, "--steps", "120", "--out", str(out)], capsys)
+    rc, err = call([*FAST, "--steps", "120", "--out", str(out)], capsys, FAKE)
     assert rc == 130 and "interrupted at once" in err and "Traceback" not in err
     with ckpt.Checkpoints(out / "seed_0" / "checkpoints", create=False) as c:
         assert c.latest_step() == 40  # the chunk of step 60 was cut short: neither logged nor saved
     fake.clear()
-    assert call(["--resume", str(out)], capsys)[0] == 0
+    assert call(["--resume", str(out)], capsys, FAKE)[0] == 0
     assert [r["step"] for r in support.rows(out / "seed_0")[0]] == [20, 40, 60, 80, 100, 120]
 
 
-def test_signal_before_training_writes_nothing(monkeypatch, capsys, tmp_path):
+def test_signal_before_training_writes_nothing(capsys, tmp_path):
     def make_train(cfg):
         os.kill(os.getpid(), signal.SIGTERM)
         return support.fake_make_train(cfg)
 
-    monkeypatch.setattr(loop, "make_train", make_train)
-    rc, err = call([*FAST, "--steps", "40", "--out", str(tmp_path / "r")], capsys)
+    rc, err = call([*FAST, "--steps", "40", "--out", str(tmp_path / "r")], capsys,
+                   loop.Builders(make_train=make_train))
     assert rc == 143 and "before training started; nothing was written" in err
     assert not (tmp_path / "r").exists()
 
 
 def test_signal_handlers_are_restored_after_main(fake, capsys, tmp_path):
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
-    assert call([*FAST, "--steps", "20", "--out", str(tmp_path / "r")], capsys)[0] == 0
+    assert call([*FAST, "--steps", "20", "--out", str(tmp_path / "r")], capsys, FAKE)[0] == 0
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
 
 
@@ -153,7 +156,7 @@ def test_signal_handlers_are_restored_after_main(fake, capsys, tmp_path):
 def test_nan_guard_stops_keeps_the_last_good_checkpoint_and_exits_3(fake, capsys, tmp_path, fault, fragment):
     out = tmp_path / "r"
     fake[60] = fault
-    rc, err = call([*FAST, "--steps", "120", "--checkpoint-every", "40", "--out", str(out)], capsys)
+    rc, err = call([*FAST, "--steps", "120", "--checkpoint-every", "40", "--out", str(out)], capsys, FAKE)
     assert rc == 3, err
     assert error_lines(err) == [x for x in err.splitlines() if x.startswith("run.py:")] and len(error_lines(err)) == 1
     line = error_lines(err)[0]
@@ -167,29 +170,11 @@ def test_nan_guard_stops_keeps_the_last_good_checkpoint_and_exits_3(fake, capsys
 
 def test_nan_guard_names_a_non_finite_evaluation(fake, capsys, tmp_path):
     fake[40] = ("nan_param", "w")  # caught as a parameter before any evaluation runs
-    rc, err = call([*FAST, "--steps", "80", "--out", str(tmp_path / "r")], capsys)
+    rc, err = call([*FAST, "--steps", "80", "--out", str(tmp_path / "r")], capsys, FAKE)
     assert rc == 3 and "parameters: agent['w']" in err
 
 
 # ---------------------------------------------------------------------- metrics files and TensorBoard
-
-def test_truncate_keeps_each_step_once_and_rebuilds_the_csv(tmp_path):
-    m = loop.Metrics(tmp_path)
-    m.truncate(0)
-    for step in (20, 40, 60):
-        m.append({"step": step, "time": 0.0, "loss": step / 10, **dict.fromkeys(loop.Metrics.EVAL)})
-    # What kills leave behind: a duplicate, a line cut short, rows past the checkpoint, a CSV
-    # that lost its tail, and a CSV header of another layout.
-    with (tmp_path / "metrics.jsonl").open("a") as f:
-        f.write(json.dumps({"step": 40, "loss": 99.0}) + "\n" + '{"step": 80, "lo')
-    (tmp_path / "metrics.csv").write_text("bogus,header\n1,2\n")
-    kept = loop.Metrics(tmp_path).truncate(60)
-    assert [r["step"] for r in kept] == [20, 40, 60] and kept[1]["loss"] == 4.0
-    jsonl, csv_rows = support.rows(tmp_path)
-    assert jsonl == kept and [int(r["step"]) for r in csv_rows] == [20, 40, 60]
-    assert list(csv_rows[0])[:2] == ["step", "time"] and float(csv_rows[2]["loss"]) == 6.0
-    assert loop.Metrics(tmp_path).truncate(0) == [] and not (tmp_path / "metrics.csv").exists()
-
 
 def read_events(folder: pathlib.Path) -> list:
     """Every Event of the TFRecord event files under `folder` (length, CRC, data, CRC framing)."""
@@ -221,7 +206,7 @@ def scalars(events) -> dict:
 
 def test_tensorboard_event_files_hold_every_scalar_and_a_resume_purges(fake, capsys, tmp_path):
     out = tmp_path / "r"
-    assert call([*FAST, "--steps", "60", "--out", str(out)], capsys)[0] == 0
+    assert call([*FAST, "--steps", "60", "--out", str(out)], capsys, FAKE)[0] == 0
     record = json.loads((out / "config.json").read_text())
     assert record["tensorboard"].startswith("tb/ via tensorboardX")
     events = read_events(out / "seed_0" / "tb")
@@ -237,83 +222,31 @@ def test_tensorboard_event_files_hold_every_scalar_and_a_resume_purges(fake, cap
     # A resume from step 40 tells TensorBoard to drop what the first process wrote after it.
     with ckpt.Checkpoints(out / "seed_0" / "checkpoints") as c:
         c._manager.delete(60)
-    assert call(["--resume", str(out), "--steps", "80"], capsys)[0] == 0
+    assert call(["--resume", str(out), "--steps", "80"], capsys, FAKE)[0] == 0
     events = read_events(out / "seed_0" / "tb")
     starts = [e.step for e in events if e.HasField("session_log") and e.session_log.status == e.session_log.START]
     assert starts == [41]
     assert [s for s, _ in scalars(events)["critic_loss"]] == [20, 40, 60, 60, 80]  # TensorBoard keeps the last 60
 
 
-# ---------------------------------------------------------------------- memory check (arithmetic)
-
-class _Device:
-    platform = "gpu"
-
-    def __init__(self, stats):
-        self._stats = stats
-
-    def memory_stats(self):
-        return self._stats
-
-    def __str__(self):
-        return "cuda:0"
-
-
-def _buffer_template(capacity: int, num_envs: int = 2):
-    from vtjax.agents import replay
-
-    spec = {"camera": jax.ShapeDtypeStruct((16, 16, 3), jnp.uint8), "proprio": jax.ShapeDtypeStruct((14,), jnp.float32),
-            "contact": jax.ShapeDtypeStruct((), jnp.bool_)}
-    buffer = jax.eval_shape(lambda: replay.init(spec, 6, num_envs, capacity=capacity))
-    from flax import struct as flax_struct
-
-    @flax_struct.dataclass
-    class TS:
-        buffer: object
-
-    return TS(buffer=buffer), replay.bytes_per_transition(spec, 6)
-
-
-def test_memory_check_uses_the_devices_allocator_limit_and_names_both_numbers():
-    template, per = _buffer_template(10_000)
-    cfg = run.resolve_config(run.build_parser().parse_args(["--num-envs", "2", "--set", "replay_capacity=10000"]))
-    needed = loop.nbytes(template)
-    assert needed == per * 10_000 + 4 * 2  # the slots plus the written counters
-    est = loop.check_memory(template, cfg, device=_Device({"bytes_limit": needed + 10, "bytes_in_use": 0}))
-    assert est["replay"] == per * 10_000 and est["available"] == needed + 10
-    with pytest.raises(run.UsageError) as e:
-        loop.check_memory(template, cfg, device=_Device({"bytes_limit": 10**6, "bytes_in_use": 4000}))
-    msg = str(e.value)
-    assert f"{per * 10_000:,} bytes" in msg and f"{per:,} bytes per transition x 10,000 transitions" in msg
-    assert f"{10**6 - 4000:,} bytes" in msg and "cuda:0 (memory_stats)" in msg and "replay_capacity" in msg
-    # A device without memory_stats is not checked (the estimate says why).
-    assert loop.check_memory(template, cfg, device=_Device(None))["available"] is None
-
-
-def test_host_memory_comes_from_proc_meminfo():
-    available, source = loop.available_memory(jax.devices("cpu")[0])
-    for line in pathlib.Path("/proc/meminfo").read_text().splitlines():
-        if line.startswith("MemAvailable:"):
-            expected = int(line.split()[1]) * 1024
-    assert abs(available - expected) < 2**30 and "MemAvailable" in source
-
-
 # ---------------------------------------------------------------------- real trainer: tiny CPU runs
 
 @pytest.fixture(scope="module")
 def real_trainer():
-    """The REAL config's trainer, built once; loop.make_train returns it for that config."""
+    """The REAL config's trainer, built once; the `shared` builders return it for that config."""
     cfg = run.resolve_config(run.build_parser().parse_args(REAL))
-    trainer = loop.make_train(cfg)
+    trainer = train.make_train(cfg)
     return cfg, trainer
 
 
+def _only(cfg, trainer) -> loop.Builders:
+    return loop.Builders(make_train=lambda c: trainer if c == cfg else pytest.fail("unexpected config"))
+
+
 @pytest.fixture
-def shared_trainer(real_trainer, monkeypatch):
+def shared(real_trainer) -> loop.Builders:
     cfg, trainer = real_trainer
-    original = loop.make_train
-    monkeypatch.setattr(loop, "make_train", lambda c: trainer if c == cfg else original(c))
-    return trainer
+    return loop.Builders(make_train=lambda c: trainer if c == cfg else train.make_train(c))
 
 
 @pytest.fixture(scope="module")
@@ -321,10 +254,8 @@ def reference(real_trainer, tmp_path_factory):
     """An uninterrupted REAL run in this process: (folder, final checkpoint arrays, seconds)."""
     cfg, trainer = real_trainer
     folder = tmp_path_factory.mktemp("reference") / "run"
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(loop, "make_train", lambda c: trainer if c == cfg else pytest.fail("unexpected config"))
-        t0 = time.perf_counter()
-        rc, err = call([*REAL, "--out", str(folder)])
+    t0 = time.perf_counter()
+    rc, err = call([*REAL, "--out", str(folder)], builders=_only(cfg, trainer))
     assert rc == 0, err
     with ckpt.Checkpoints(folder / "seed_0" / "checkpoints", create=False) as c:
         arrays = c.read_arrays(160)
@@ -367,9 +298,9 @@ def test_reference_run_is_complete_and_finite(reference):
 
 
 @pytest.mark.slow
-def test_same_seed_gives_bit_identical_metrics_and_parameters(reference, shared_trainer, tmp_path):
+def test_same_seed_gives_bit_identical_metrics_and_parameters(reference, shared, tmp_path):
     folder, arrays, _ = reference
-    rc, err = call([*REAL, "--out", str(tmp_path / "twin")])
+    rc, err = call([*REAL, "--out", str(tmp_path / "twin")], builders=shared)
     assert rc == 0, err
     assert_same_run(tmp_path / "twin", folder)
     with ckpt.Checkpoints(tmp_path / "twin" / "seed_0" / "checkpoints", create=False) as c:
@@ -380,8 +311,8 @@ def test_same_seed_gives_bit_identical_metrics_and_parameters(reference, shared_
 
 
 @pytest.mark.slow
-def test_nan_in_real_parameters_stops_the_run(reference, shared_trainer, monkeypatch, tmp_path):
-    trainer = shared_trainer
+def test_nan_in_real_parameters_stops_the_run(reference, real_trainer, tmp_path):
+    cfg, trainer = real_trainer
 
     def poisoned(ts):
         ts, summary = trainer.train_chunk(ts)
@@ -391,10 +322,8 @@ def test_nan_in_real_parameters_stops_the_run(reference, shared_trainer, monkeyp
         return ts, summary
 
     bad = trainer._replace(train_chunk=poisoned)
-    cfg = trainer.config
-    monkeypatch.setattr(loop, "make_train", lambda c: bad if c == cfg else pytest.fail("unexpected config"))
     out = tmp_path / "r"
-    rc, err = call([*REAL, "--out", str(out)])
+    rc, err = call([*REAL, "--out", str(out)], builders=_only(cfg, bad))
     assert rc == 3, err
     (line,) = error_lines(err)
     assert "non-finite parameters: agent.params['critic']" in line and "at step 60" in line, line
@@ -571,7 +500,7 @@ def test_videos_that_fail_cost_only_the_videos(fake, capsys, tmp_path, monkeypat
 
     monkeypatch.setattr(loop, "write_videos", no_disk)
     out = tmp_path / "r"
-    rc, err = call([*FAST, "--steps", "40", "--videos", "1", "--out", str(out)], capsys)
+    rc, err = call([*FAST, "--steps", "40", "--videos", "1", "--out", str(out)], capsys, FAKE)
     assert rc == 0, err
     final = json.loads((out / "seed_0" / "eval.json").read_text())
     assert final["step"] == 40 and len(final["per_episode"]["return"]) == 3

@@ -6,7 +6,6 @@ The end-to-end tests share one run (module fixture): compilation dominates their
 
 import contextlib
 import csv
-import dataclasses
 import hashlib
 import importlib.util
 import io
@@ -22,11 +21,10 @@ import pytest
 from PIL import Image
 
 from vtjax import checkpoint as ckpt
-from vtjax import loop, runfolders
+from vtjax import config as config_lib
+from vtjax import policy, runfolders
 from vtjax import videos
-from vtjax.agents.config import VARIANTS
-from vtjax.cli import UsageError
-from vtjax.train import TrainConfig
+from vtjax.config import VARIANTS
 
 from .conftest import TINY
 
@@ -111,7 +109,7 @@ def test_flags_override_the_config_file_and_set_overrides_flags(tmp_path):
 
 def test_config_file_may_be_a_runs_config_json(tmp_path):
     cfg = resolve("--agent", "mp_drqv2_tac_gate", "--steps", "1234")
-    (tmp_path / "config.json").write_text(json.dumps({"config": ckpt.config_to_dict(cfg), "seeds": [0]}))
+    (tmp_path / "config.json").write_text(json.dumps({"config": config_lib.to_dict(cfg), "seeds": [0]}))
     assert resolve("--config", str(tmp_path / "config.json")) == cfg
 
 
@@ -199,7 +197,7 @@ def test_existing_run_folder_without_resume_is_refused_untouched(capsys, tmp_pat
 def _fake_run_folder(folder: pathlib.Path, **cfg_flags) -> None:
     folder.mkdir(parents=True)
     cfg = resolve(*[x for k, v in cfg_flags.items() for x in (f"--{k.replace('_', '-')}", str(v))])
-    (folder / "config.json").write_text(json.dumps({"config": ckpt.config_to_dict(cfg), "seeds": [0]}))
+    (folder / "config.json").write_text(json.dumps({"config": config_lib.to_dict(cfg), "seeds": [0]}))
 
 
 def test_resume_needs_a_folder(capsys, tmp_path):
@@ -280,7 +278,7 @@ def _rows(folder):
 def test_run_writes_config_with_versions_and_command(tiny_run):
     folder, _ = tiny_run
     record = json.loads((folder / "config.json").read_text())
-    cfg = ckpt.config_from_dict(record["config"])
+    cfg = config_lib.from_dict(record["config"])
     assert (cfg.image_size, cfg.horizon, cfg.chunk_steps, cfg.steps, cfg.agent.batch_size) == (16, 10, 20, 40, 8)
     assert record["seeds"] == [0] and record["preset"] == "paper"
     assert record["versions"]["jax"] == jax.__version__ and "orbax-checkpoint" in record["versions"]
@@ -315,9 +313,9 @@ def test_run_writes_final_eval_per_episode(tiny_run):
 def test_run_writes_the_policy_of_its_last_evaluation(tiny_run):
     folder, _ = tiny_run
     final = json.loads((folder / "seed_0" / "eval.json").read_text())
-    loaded = ckpt.load_agent(folder)
+    loaded = policy.load_agent(folder)
     template = jax.eval_shape(loaded.trainer.init, jax.random.key(0)).agent
-    policy, step = ckpt.load_policy(folder / "seed_0" / ckpt.POLICY_FILE, template)
+    policy, step = policy.load_policy(folder / "seed_0" / ckpt.POLICY_FILE, template)
     assert step == final["step"] == 40
     # The policy alone evaluates as the checkpointed agent does: the same episodes.
     result = loaded.trainer.evaluate(policy, jax.random.fold_in(jax.random.split(jax.random.key(0))[1], step))
@@ -359,18 +357,9 @@ def test_run_keeps_the_newest_checkpoints_and_reports_compile(tiny_run):
     assert evals[0].split("step ")[1].startswith("20/40") and evals[1].rstrip().endswith("ETA 0:00")
 
 
-def test_eta_counts_the_chunks_and_evaluations_left():
-    # 1,000 steps left at 100 per chunk (10 chunks of 2 s) and evaluations every 500 steps plus
-    # the final one (3 of 5 s).
-    assert loop.eta(1000, 100, 2.0, 500, 5.0) == pytest.approx(35.0)
-    assert loop.eta(150, 100, 2.0, 500, 5.0) == pytest.approx(2 * 2.0 + 5.0)
-    assert loop.eta(0, 100, 2.0, 500, 5.0) == 0.0
-    assert (loop.format_s(65), loop.format_s(3725), loop.format_s(59.6)) == ("1:05", "1:02:05", "1:00")
-
-
 def test_load_agent_restores_the_newest_agent(tiny_run):
     folder, _ = tiny_run
-    loaded = ckpt.load_agent(folder)
+    loaded = policy.load_agent(folder)
     assert loaded.step == 40 and loaded.config.image_size == 16
     template = jax.eval_shape(loaded.trainer.init, jax.random.key(0)).agent
     assert jax.tree.structure(loaded.agent) == jax.tree.structure(template)
@@ -433,175 +422,3 @@ def test_resume_with_more_steps_continues_without_duplicate_rows(tiny_run, capsy
     assert json.loads((folder / "seed_0" / "eval.json").read_text())["step"] == 60
     with ckpt.Checkpoints(folder / "seed_0" / "checkpoints", create=False) as c:
         assert c.steps() == [40, 60]
-
-
-# ---------------------------------------------------------------------- host loop, with a stand-in trainer
-
-@dataclasses.dataclass(frozen=True)
-class _Trainer:
-    config: object
-    init: object
-    train_chunk: object
-    evaluate: object
-    iterations_per_chunk: int
-
-
-def _fake_make_train(cfg):
-    """make_train's interface over a two-number 'agent', so the host loop runs in milliseconds."""
-    from flax import struct
-
-    @struct.dataclass
-    class TS:
-        agent: dict
-        key: jax.Array
-        step: jax.Array
-
-    n = cfg.chunk_steps * cfg.num_envs
-
-    def init(key):
-        return TS(agent={"w": jax.numpy.zeros(2)}, key=key, step=jax.numpy.zeros((), jax.numpy.int32))
-
-    def train_chunk(ts):
-        key, sub = jax.random.split(ts.key)
-        ts = ts.replace(agent={"w": ts.agent["w"] + jax.random.uniform(sub, (2,))}, key=key, step=ts.step + n)
-        return ts, {"updates": jax.numpy.float32(n / 2), "critic_loss": ts.agent["w"][0],
-                    "train_episodes": jax.numpy.float32(1.0), "train_episode_return": ts.agent["w"][1]}
-
-    def evaluate(agent, key):
-        ret = agent["w"][0] + jax.random.uniform(key, (cfg.eval_episodes,))
-        return {"return": ret, "success": ret > 1.0, "contacts": jax.numpy.zeros(cfg.eval_episodes)}
-
-    return _Trainer(cfg, jax.jit(init), jax.jit(train_chunk, donate_argnums=0), jax.jit(evaluate), cfg.chunk_steps)
-
-
-FAST = ["--chunk-steps", "20", "--eval-every", "40", "--eval-episodes", "3", "--image-size", "16", "--horizon", "10",
-        "--videos", "0"]
-
-
-@pytest.fixture
-def fake(monkeypatch):
-    monkeypatch.setattr(loop, "make_train", _fake_make_train)
-
-
-def test_evaluates_and_checkpoints_on_crossing_their_period_and_at_the_end(fake, capsys, tmp_path):
-    rc, err = call([*FAST, "--steps", "100", "--checkpoint-every", "60", "--keep-checkpoints", "5",
-                    "--out", str(tmp_path / "r")], capsys)
-    assert rc == 0, err
-    jsonl, _ = _rows(tmp_path / "r" / "seed_0")
-    assert [r["step"] for r in jsonl] == [20, 40, 60, 80, 100]
-    assert [r["step"] for r in jsonl if r["eval_return_mean"] is not None] == [40, 80, 100]
-    with ckpt.Checkpoints(tmp_path / "r" / "seed_0" / "checkpoints", create=False) as c:
-        assert c.steps() == [60, 100]
-
-
-def test_several_seeds_train_in_one_program_in_seed_folders(fake, capsys, tmp_path):
-    out = tmp_path / "r"
-    rc, err = call([*FAST, "--steps", "40", "--seeds", "0,3", "--out", str(out)], capsys)
-    assert rc == 0, err
-    assert "agent steps per chunk for each of 2 seeds" in err  # one program, not a loop over seeds
-    assert json.loads((out / "config.json").read_text())["seeds"] == [0, 3]
-    finals = {}
-    for seed in (0, 3):
-        d = out / f"seed_{seed}"
-        finals[seed] = json.loads((d / "eval.json").read_text())
-        assert finals[seed]["seed"] == seed and (d / "metrics.csv").exists()
-    assert finals[0]["per_episode"]["return"] != finals[3]["per_episode"]["return"]  # seeds differ
-    summary = json.loads((out / "eval.json").read_text())
-    assert summary["seeds"] == [0, 3] and set(summary["per_seed"]) == {"0", "3"}
-    assert summary["return_mean"] == pytest.approx(np.mean([f["return_mean"] for f in finals.values()]))
-    with pytest.raises(ckpt.CheckpointError, match=r"holds seeds \[0, 3\]; pass seed="):
-        ckpt.load_agent(out)
-    with pytest.raises(ckpt.CheckpointError, match=r"no seed 1; its seeds: \[0, 3\]"):
-        ckpt.load_agent(out, seed=1)
-    # Each seed computes what it computes alone (the "chunks" layout).
-    alone = tmp_path / "alone"
-    assert call([*FAST, "--steps", "40", "--seeds", "3,", "--out", str(alone)], capsys)[0] == 0
-    one = json.loads((alone / "seed_3" / "eval.json").read_text())
-    assert one["per_episode"] == finals[3]["per_episode"]
-    assert [r["critic_loss"] for r in _rows(alone / "seed_3")[0]] == \
-        [r["critic_loss"] for r in _rows(out / "seed_3")[0]]
-
-
-def test_no_checkpoints_and_the_final_agents_protocols(fake, capsys, tmp_path, monkeypatch):
-    seen = []
-
-    def evaluation(cfg, dr, episodes):  # stands in for the three protocol programs
-        def run_it(agent, key):
-            seen.append((dr, episodes))
-            ret = agent["w"][0] + jax.random.uniform(key, (episodes,)) + (dr is not None)
-            return {"return": ret, "success": ret > 1.0, "contacts": jax.numpy.ones(episodes)}
-        return run_it
-
-    monkeypatch.setattr(loop, "evaluation", evaluation)
-    out = tmp_path / "r"
-    rc, err = call([*FAST, "--steps", "40", "--seeds", "2", "--checkpoint-every", "0", "--protocol-episodes", "4",
-                    "--out", str(out)], capsys)
-    assert rc == 0, err
-    assert sorted(seen, key=str) == sorted([(None, 4), ("dynamics", 4), ("visual", 4)] * 2, key=str)
-    for seed in (0, 1):
-        d = out / f"seed_{seed}"
-        assert not (d / "checkpoints").exists() or not any((d / "checkpoints").iterdir())
-        protocol = json.loads((d / "protocol.json").read_text())
-        assert protocol["seed"] == seed and protocol["step"] == 40
-        assert set(protocol) >= {"same", "dr_dynamics", "dr_visual"}
-        for name in ("same", "dr_dynamics", "dr_visual"):
-            assert protocol[name]["episodes"] == 4 and len(protocol[name]["per_episode"]["return"]) == 4
-            assert protocol[name]["return_mean"] == pytest.approx(np.mean(protocol[name]["per_episode"]["return"]))
-    record = json.loads((out / "config.json").read_text())
-    assert record["checkpoint_every"] == 0 and record["protocol_episodes"] == 4
-    assert "protocols of the final agent" in err
-    # Table I reads the folder: Training from both seeds' final evaluations, the Same / DR rows
-    # from the best seed's protocol.json.
-    (found,) = runfolders.find_runs(out)
-    evaluation = found.evaluation
-    finals = {s: json.loads((out / f"seed_{s}" / "eval.json").read_text()) for s in (0, 1)}
-    best = max(finals, key=lambda s: finals[s]["return_mean"])
-    assert evaluation["best_seed"] == best and evaluation["training"]["episodes"] == 6
-    best_protocol = json.loads((out / f"seed_{best}" / "protocol.json").read_text())
-    assert evaluation["protocols"]["dr_visual"]["return_mean"] == \
-        pytest.approx(best_protocol["dr_visual"]["return_mean"])
-
-
-def test_resume_of_several_seeds_continues_each_and_starts_missing_ones(fake, capsys, tmp_path):
-    out = tmp_path / "r"
-    assert call([*FAST, "--steps", "40", "--seeds", "2", "--out", str(out)], capsys)[0] == 0
-    shutil.rmtree(out / "seed_1")  # as if interrupted before seed 1 began
-    rc, err = call(["--resume", str(out), "--steps", "60"], capsys)
-    assert rc == 0, err
-    assert [r["step"] for r in _rows(out / "seed_0")[0]] == [20, 40, 60]
-    assert [r["step"] for r in _rows(out / "seed_1")[0]] == [20, 40, 60]
-    assert "resumed" in err and "initialised" in err
-    # The run's --videos 0 holds for the resume too: no GIFs, no video program.
-    assert json.loads((out / "config.json").read_text())["videos"] == 0
-    for d in (out / "seed_0", out / "seed_1"):
-        assert not (d / "videos").exists() and "videos_error" not in json.loads((d / "eval.json").read_text())
-
-
-def test_resume_of_a_finished_run_skips_it(fake, capsys, tmp_path):
-    out = tmp_path / "r"
-    assert call([*FAST, "--steps", "40", "--out", str(out)], capsys)[0] == 0
-    before = snapshot(out)
-    rc, err = call(["--resume", str(out)], capsys)
-    assert rc == 0 and "already reached step 40" in err
-    changed = {k for k in set(before) | set(snapshot(out)) if before.get(k) != snapshot(out).get(k)}
-    assert changed <= {"config.json"}  # only the resume is recorded
-
-
-def test_resumed_run_continues_the_same_trajectory(fake, capsys, tmp_path):
-    assert call([*FAST, "--steps", "80", "--out", str(tmp_path / "a")], capsys)[0] == 0
-    assert call([*FAST, "--steps", "40", "--out", str(tmp_path / "b")], capsys)[0] == 0
-    assert call(["--resume", str(tmp_path / "b"), "--steps", "80"], capsys)[0] == 0
-    a, b = (json.loads((tmp_path / x / "seed_0" / "eval.json").read_text()) for x in ("a", "b"))
-    assert a["per_episode"] == b["per_episode"]
-    keep = ("step", "critic_loss", "train_episode_return", "eval_return_mean")
-    assert [{k: r[k] for k in keep} for r in _rows(tmp_path / "a" / "seed_0")[0]] == \
-           [{k: r[k] for k in keep} for r in _rows(tmp_path / "b" / "seed_0")[0]]
-
-
-def test_the_library_run_refuses_a_folder_that_is_not_empty(tmp_path, monkeypatch):
-    """vtjax.loop.run itself (a notebook's call, no CLI in front) leaves an existing folder alone."""
-    monkeypatch.setattr(loop, "make_train", lambda cfg: pytest.fail("built a trainer for a folder in use"))
-    (tmp_path / "notes.txt").write_text("mine")
-    with pytest.raises(UsageError, match="already exists"):
-        loop.run(TrainConfig(), tmp_path)
-    assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]

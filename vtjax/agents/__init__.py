@@ -6,16 +6,16 @@
     buffer = agents.replay.init(obs_spec, action_size, num_envs, config.replay_capacity,
                                 config.frame_stack, config.nstep, config.discount)
 
-Modules: `config` (AgentConfig, variants), `networks` (Encoder, Actor, Critic, fusion),
-`gate` (tactile_gate), `augment` (random_shift, camera_dropout), `frame_stack`, `replay`,
+Modules: `config` (AgentConfig and the variants, whose home is `vtjax.config`), `networks`
+(Encoder, Actor, Critic, fusion), `gate` (tactile_gate), `augment` (random_shift, camera_dropout), `frame_stack`, `replay`,
 `drqv2` (init, act, update).
 """
 
 from vtjax.agents import augment, drqv2, frame_stack, networks, replay
 from vtjax.agents.augment import camera_dropout, random_shift
-from vtjax.agents.config import VARIANTS, AgentConfig, make_config, validate
 from vtjax.agents.drqv2 import AgentState
 from vtjax.agents.gate import tactile_gate
+from vtjax.config import VARIANTS, AgentConfig, make_config, validate
 
 __all__ = [
     "VARIANTS",

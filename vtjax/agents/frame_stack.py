@@ -17,7 +17,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from vtjax.agents.config import IMAGE_SENSORS
+from vtjax.config import IMAGE_SENSORS
 
 
 def stack_frames(frames: dict) -> dict:

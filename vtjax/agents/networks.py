@@ -29,7 +29,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from vtjax.agents.config import VECTOR_SENSORS
+from vtjax.config import VECTOR_SENSORS
 from vtjax.agents.conv import conv2d
 from vtjax.agents.gate import tactile_gate
 

@@ -1,0 +1,117 @@
+"""A trained agent outside its training run: the agent of a run folder's checkpoint with its
+config and trainer, and the policy file (policy.npz: encoder and actor only).
+
+    loaded = load_agent("runs/mine", seed=1)                       # config, trainer, agent, step
+    result = loaded.trainer.evaluate(loaded.agent, jax.random.key(0))
+    save_policy(run_dir / POLICY_FILE, agent, step)
+    agent, step = load_policy(run_dir / POLICY_FILE, jax.eval_shape(trainer.init, key).agent)
+
+Failures to find or read either raise `vtjax.checkpoint.CheckpointError`, naming the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+import zipfile
+import zlib
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+
+from vtjax.agents.drqv2 import policy_only
+from vtjax.checkpoint import CheckpointError, Checkpoints, leaf_name, read_run_config
+from vtjax.config import from_dict
+from vtjax.runfolders import CHECKPOINT_DIR, CONFIG_FILE, POLICY_FILE, seed_dir
+from vtjax.train import make_train
+
+
+class LoadedAgent(NamedTuple):
+    config: Any  # TrainConfig
+    trainer: Any  # vtjax.train.Trainer: .evaluate(agent, key), .env
+    agent: Any  # drqv2.AgentState
+    step: int
+
+
+def load_agent(run_dir: str | pathlib.Path, step: int | None = None, seed: int | None = None) -> LoadedAgent:
+    """The agent of a run folder's newest checkpoint (or `step`) of `seed` (needed only when the
+    run has several seeds), with its config and a trainer.
+
+        loaded = load_agent("runs/tactile_reach-mp_drqv2-20250101-120000")
+        result = loaded.trainer.evaluate(loaded.agent, jax.random.key(0))   # per-episode arrays
+
+    Only the agent is read, not the replay.
+    """
+    run_dir = pathlib.Path(run_dir)
+    data = read_run_config(run_dir)
+    try:
+        cfg = from_dict(data["config"])
+    except (ValueError, TypeError) as e:
+        raise CheckpointError(f"{run_dir / CONFIG_FILE}: {e}") from None
+    seeds = data.get("seeds") or [cfg.seed]
+    if seed is None and len(seeds) > 1:
+        raise CheckpointError(f"{run_dir} holds seeds {seeds}; pass seed= one of them")
+    seed = seeds[0] if seed is None else seed
+    if seed not in seeds:
+        raise CheckpointError(f"{run_dir} has no seed {seed}; its seeds: {seeds}")
+    cfg = dataclasses.replace(cfg, seed=seed)
+    trainer = make_train(cfg)
+    template = jax.eval_shape(trainer.init, jax.random.key(cfg.seed)).agent
+    with Checkpoints(seed_dir(run_dir, seed) / CHECKPOINT_DIR, create=False) as ckpts:
+        agent, meta = ckpts.restore_agent(template, step)
+    return LoadedAgent(config=cfg, trainer=trainer, agent=agent, step=int(meta["step"]))
+
+
+def save_policy(path: str | pathlib.Path, agent, step: int) -> None:
+    """Writes what evaluation needs of `agent` (its encoder and actor variables) and `step` to
+    one .npz file, atomically: a crash mid-write leaves the previous file, never a partial one.
+
+    A fraction of a whole checkpoint (TactileReach, camera + tactile: 19 MiB against 152 MiB for
+    the agent with its critic and Adam states), for runs that keep no checkpoints
+    (run.py --checkpoint-every 0). `load_policy` reads it back.
+    """
+    path = pathlib.Path(path)
+    arrays = {"step": np.asarray(int(step), np.int64)}
+    for leaf_path, x in jax.tree_util.tree_leaves_with_path(jax.device_get(policy_only(agent).params)):
+        arrays[leaf_name(leaf_path)] = np.asarray(x)  # "encoder/params/...", "actor/params/..."
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+    tmp.replace(path)
+
+
+def load_policy(path: str | pathlib.Path, template_agent) -> tuple[Any, int]:
+    """(agent, step) from a `save_policy` file: `drqv2.policy_only` of an agent, i.e. only the
+    encoder and actor variables (no critic, target or optimiser state), enough for `drqv2.act`
+    and `vtjax.train.evaluate`. `template_agent` gives the structure, shapes and dtypes, e.g.
+    ``jax.eval_shape(trainer.init, key).agent``. CheckpointError when the file is missing,
+    damaged (zip CRC), or does not fit the template (another variant, sensors or image size).
+    """
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"no policy file {path}")
+    template = policy_only(template_agent)
+
+    def leaf(leaf_path, t):
+        name = leaf_name(leaf_path)
+        if name not in arrays:
+            raise ValueError(f"it has no array {name}; was it saved for another variant?")
+        x = arrays[name]
+        if x.shape != tuple(t.shape) or x.dtype != t.dtype:
+            raise ValueError(f"{name} is {x.dtype}{list(x.shape)}, the config needs "
+                             f"{t.dtype}{list(t.shape)} (another variant, sensors or image size?)")
+        # Committed, as a trained agent's arrays are: the same lowered evaluation program.
+        return jax.device_put(x, jax.sharding.SingleDeviceSharding(jax.devices()[0]))
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}  # reads every member, checking its CRC
+        params = jax.tree_util.tree_map_with_path(leaf, template.params)
+        step = int(arrays["step"])
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+        raise CheckpointError(f"cannot read policy file {path}: {type(e).__name__}: {e}") from None
+    return template.replace(params=params), step
+
+
+__all__ = ["POLICY_FILE", "LoadedAgent", "load_agent", "load_policy", "save_policy"]
