@@ -29,3 +29,15 @@ def test_script_main_exit_statuses_and_messages(argv, status, message, capsys):
     if message is not None:
         assert err.strip().startswith(message) if message else err == ""
         assert "Traceback" not in err and len(err.strip().splitlines()) <= 1
+
+
+def test_a_config_the_library_refuses_is_one_line_and_exit_2(capsys):
+    from vtjax.config import TrainConfig, validate
+
+    def script(argv):
+        validate(TrainConfig(task=argv[0]))
+        return 0
+
+    assert script_main("toy.py", script, ["kitchen"]) == 2
+    err = capsys.readouterr().err
+    assert err == "toy.py: error: unknown task 'kitchen'; valid tasks: tactile_reach, door, tactile_lift\n"

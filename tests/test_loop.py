@@ -1,5 +1,6 @@
-"""vtjax.loop: the run loop over a stand-in trainer (a two-number 'agent', milliseconds per run),
-called as a notebook calls it: `loop.run(..., builders=...)`, no command line in front."""
+"""vtjax.loop: the run loop over the stand-in trainer (tests/standin.py: a few numbers,
+milliseconds per run), called as a notebook calls it: `loop.run(..., builders=...)`, no command
+line in front."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from standin import FAKE, FAULTS
 
 from vtjax import checkpoint as ckpt
 from vtjax import loop, policy, runfolders
@@ -24,48 +26,11 @@ from vtjax.runrecord import RunOptions, check_resume, read_resume_record
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
 
-@dataclasses.dataclass(frozen=True)
-class _Trainer:
-    config: object
-    init: object
-    train_chunk: object
-    evaluate: object
-    iterations_per_chunk: int
-
-
-def _fake_make_train(cfg, poison_at: int | None = None):
-    """make_train's interface over a two-number 'agent'; `poison_at`: the step whose chunk turns it NaN."""
-    from flax import struct
-
-    @struct.dataclass
-    class TS:
-        agent: dict
-        key: jax.Array
-        step: jax.Array
-
-    n = cfg.chunk_steps * cfg.num_envs
-
-    def init(key):
-        agent = {"w": jnp.zeros(2), **({"b": jnp.ones(())} if poison_at is not None else {})}
-        return TS(agent=agent, key=key, step=jnp.zeros((), jnp.int32))
-
-    def train_chunk(ts):
-        key, sub = jax.random.split(ts.key)
-        agent = {**ts.agent, "w": ts.agent["w"] + jax.random.uniform(sub, (2,))}
-        if poison_at is not None:  # a parameter that no summary value shows
-            agent["b"] = jnp.where(ts.step + n == poison_at, jnp.nan, 1.0)
-        ts = ts.replace(agent=agent, key=key, step=ts.step + n)
-        return ts, {"updates": jnp.float32(n / 2), "critic_loss": ts.agent["w"][0],
-                    "train_episodes": jnp.float32(1.0), "train_episode_return": ts.agent["w"][1]}
-
-    def evaluate(agent, key):
-        ret = agent["w"][0] + jax.random.uniform(key, (cfg.eval_episodes,))
-        return {"return": ret, "success": ret > 1.0, "contacts": jnp.zeros(cfg.eval_episodes)}
-
-    return _Trainer(cfg, jax.jit(init), jax.jit(train_chunk, donate_argnums=0), jax.jit(evaluate), cfg.chunk_steps)
-
-
-FAKE = loop.Builders(make_train=_fake_make_train)
+@pytest.fixture(autouse=True)
+def no_faults():
+    FAULTS.clear()
+    yield
+    FAULTS.clear()
 
 
 def _cfg(steps: int, **fields) -> TrainConfig:
@@ -174,7 +139,7 @@ def test_resume_of_a_finished_run_skips_it(tmp_path, capsys):
     out = tmp_path / "r"
     loop.run(_cfg(40), out, opts=_opts(), builders=FAKE)
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    _resume(out, builders=loop.Builders(make_train=_fake_make_train, make_multi_seed=None))
+    _resume(out, builders=FAKE._replace(make_multi_seed=None))
     assert "already reached step 40" in capsys.readouterr().err
     after = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     assert {p for p in set(before) | set(after) if before.get(p) != after.get(p)} <= {out / "config.json"}
@@ -191,9 +156,9 @@ def test_resumed_run_continues_the_same_trajectory(tmp_path):
 
 
 def test_a_non_finite_agent_stops_before_its_chunk_is_logged_or_saved(tmp_path):
-    builders = loop.Builders(make_train=lambda cfg: _fake_make_train(cfg, poison_at=60))
+    FAULTS[60] = ("nan_param", "b")  # a parameter that no summary value shows
     with pytest.raises(NonFinite, match=r"non-finite parameters: agent\['b'\] at step 60 .*step 40"):
-        loop.run(_cfg(100), tmp_path / "r", opts=_opts(checkpoint_every=20), builders=builders)
+        loop.run(_cfg(100), tmp_path / "r", opts=_opts(checkpoint_every=20), builders=FAKE)
     assert _steps(tmp_path / "r" / "seed_0") == [20, 40]
     with ckpt.Checkpoints(tmp_path / "r" / "seed_0" / "checkpoints", create=False) as c:
         assert c.steps() == [20, 40]

@@ -315,10 +315,10 @@ def test_run_writes_the_policy_of_its_last_evaluation(tiny_run):
     final = json.loads((folder / "seed_0" / "eval.json").read_text())
     loaded = policy.load_agent(folder)
     template = jax.eval_shape(loaded.trainer.init, jax.random.key(0)).agent
-    policy, step = policy.load_policy(folder / "seed_0" / ckpt.POLICY_FILE, template)
+    actor, step = policy.load_policy(folder / "seed_0" / ckpt.POLICY_FILE, template)
     assert step == final["step"] == 40
     # The policy alone evaluates as the checkpointed agent does: the same episodes.
-    result = loaded.trainer.evaluate(policy, jax.random.fold_in(jax.random.split(jax.random.key(0))[1], step))
+    result = loaded.trainer.evaluate(actor, jax.random.fold_in(jax.random.split(jax.random.key(0))[1], step))
     assert np.asarray(result["return"]).tolist() == pytest.approx(final["per_episode"]["return"], abs=1e-5)
 
 
