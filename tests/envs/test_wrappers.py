@@ -4,9 +4,11 @@ totals; the real tasks under it are test_base.py's (auto-reset at the horizon, b
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import vtjax
 from vtjax.envs import Episodes, State, Wrapper
+from vtjax.envs.wrappers import AutoReset, Totals
 
 HORIZON = 3
 
@@ -117,3 +119,57 @@ def test_make_returns_the_task_env_under_episodes():
     assert env.horizon == 500 and env.sensors == ("proprio",) and env.name == "tactile_reach"
     again = env.with_dr("visual")
     assert isinstance(again, Episodes) and again.dr == ("visual",)
+
+
+class _Shifted(Wrapper):
+    """A wrapper in the middle that changes one half: every observation of x reads x + 10."""
+
+    def observe(self, state):
+        seen = self.env.observe(state)
+        return seen.replace(obs={"x": seen.obs["x"] + 10.0})
+
+    def reset(self, key):
+        return self.observe(self.reset_unobserved(key))
+
+    def step(self, state, action):
+        return self.observe(self.step_unobserved(state, action))
+
+
+def test_a_wrapper_in_the_middle_is_part_of_batch_step():
+    env = Episodes(_Shifted(Toy()))
+    s = jax.vmap(env.reset)(jax.random.split(jax.random.key(3), 2))
+    assert np.all(np.asarray(s.obs["x"]) >= 10.0)
+    for _ in range(HORIZON):  # through an auto-reset: the fresh episodes' observations too
+        a, b = jax.vmap(env.step)(s, jnp.full(2, 0.4)), jax.jit(env.batch_step)(s, jnp.full(2, 0.4))
+        for x, y in zip(jax.tree.leaves(jax.tree.map(_data, a)), jax.tree.leaves(jax.tree.map(_data, b))):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_allclose(np.asarray(b.obs["x"]), np.asarray(b.data["x"]) + 10.0, rtol=1e-6)
+        s = b
+    assert bool(jnp.all(s.done))
+
+
+def test_totals_never_reset_and_auto_reset_over_them_is_episodes_step():
+    key = jax.random.key(4)
+    totals, auto = Totals(Toy()), AutoReset(Totals(Toy()))
+    s = totals.reset(key)
+    for a in (0.5, 0.7, 1.0):
+        s = totals.step(s, jnp.float32(a))
+    assert bool(s.done) and int(s.info["step"]) == HORIZON and float(s.metrics["episodes"]) == 0
+    x0 = float(totals.reset(key).obs["x"])
+    np.testing.assert_allclose(float(s.metrics["return"]), sum(x0 + c for c in (0.5, 1.2, 2.2)), rtol=1e-6)
+    a, b = auto.reset(key), Episodes(Toy()).reset(key)
+    for action in (0.5, 0.7, 1.0, 0.2):
+        a, b = auto.step(a, jnp.float32(action)), Episodes(Toy()).step(b, jnp.float32(action))
+        for x, y in zip(jax.tree.leaves(jax.tree.map(_data, a)), jax.tree.leaves(jax.tree.map(_data, b))):
+            np.testing.assert_array_equal(x, y)
+    assert float(a.metrics["episodes"]) == 1
+
+
+def test_a_task_env_must_define_the_abstract_hooks():
+    class Partial(vtjax.Env):
+        def _build_model(self):
+            raise AssertionError("not reached: the class is abstract")
+
+    with pytest.raises(TypeError, match="abstract"):
+        Partial()
+    assert vtjax.Env.__abstractmethods__ == {"_build_model", "reward_terms", "success", "object_state"}

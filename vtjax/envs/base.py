@@ -13,6 +13,7 @@ and the auto-reset are the `vtjax.envs.wrappers.Episodes` wrapper's (what `vtjax
 
 from __future__ import annotations
 
+import abc
 from typing import Any
 
 import jax
@@ -95,9 +96,10 @@ def _id(m: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
     return i
 
 
-class Env:
+class Env(abc.ABC):
     """Base class of the three tasks: physics, reward and observations of one episode.
-    Subclasses set the scene and the task's pure hooks."""
+    Subclasses set the scene and the task's pure hooks: the abstract ones (the model, the
+    reward terms, success, the object state) must be defined, the others have defaults."""
 
     name: str = ""
     end_effector: str = "palm"
@@ -161,8 +163,9 @@ class Env:
                     camera=self.camera, **self.task_kwargs)
 
     # ------------------------------------------------------------------ hooks
+    @abc.abstractmethod
     def _build_model(self) -> mujoco.MjModel:
-        raise NotImplementedError
+        """The task's scene as a MuJoCo model."""
 
     def _setup(self) -> None:
         """Looks up the task's static indices once the model exists."""
@@ -178,14 +181,14 @@ class Env:
     def _gripper_ctrl(self, action: jax.Array) -> jax.Array:
         return jnp.zeros((0,), jnp.float32)
 
+    @abc.abstractmethod
     def reward_terms(self, data: mjx.Data) -> dict[str, jax.Array]:
         """The task's shaped reward terms by name (float32[] each) of a physics state; their sum
         is the reward short of success."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def success(self, data: mjx.Data) -> jax.Array:
         """bool[]: the task is solved in this physics state."""
-        raise NotImplementedError
 
     def reward(self, data: mjx.Data, terms: dict[str, jax.Array] | None = None) -> tuple[jax.Array, jax.Array]:
         """(reward float32[], success bool[]) of a physics state (after mjx.forward): 1 on
@@ -194,10 +197,10 @@ class Env:
         success = self.success(data)
         return jnp.where(success, 1.0, sum(terms.values())).astype(jnp.float32), success
 
+    @abc.abstractmethod
     def object_state(self, data: mjx.Data) -> dict[str, jax.Array]:
         """The task's privileged object quantities by name (robosuite's "object-state" group),
         float32[k] each, in the order the "object" observation concatenates them."""
-        raise NotImplementedError
 
     def _object(self, data: mjx.Data) -> jax.Array:
         parts = [jnp.reshape(v, (-1,)) for v in self.object_state(data).values()]
