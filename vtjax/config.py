@@ -372,14 +372,20 @@ def _coerce_int(value, bad: ConfigError) -> int:
     raise bad
 
 
-def agent_from_dict(d: dict, base: AgentConfig | None = None) -> AgentConfig:
-    """An AgentConfig from `d`'s fields over `base` (default: the variant named in `d`)."""
+def _field_types_of(d, cls, what: str) -> dict:
+    """{field: type} of `cls`, after checking that `d` is a dict of its fields."""
     if not isinstance(d, dict):
-        raise ConfigError(f"agent config must be a JSON object, got {d!r}")
-    types_ = field_types(AgentConfig)
+        raise ConfigError(f"{what} config must be a JSON object, got {d!r}")
+    types_ = field_types(cls)
     unknown = sorted(set(d) - set(types_))
     if unknown:
-        raise ConfigError(f"unknown agent config fields {unknown}; valid fields: {', '.join(types_)}")
+        raise ConfigError(f"unknown {what} config fields {unknown}; valid fields: {', '.join(types_)}")
+    return types_
+
+
+def agent_from_dict(d: dict, base: AgentConfig | None = None) -> AgentConfig:
+    """An AgentConfig from `d`'s fields over `base` (default: the variant named in `d`)."""
+    types_ = _field_types_of(d, AgentConfig, "agent")
     if base is None:
         variant = d.get("variant", "mp_drqv2")
         check_variant(variant)
@@ -389,12 +395,7 @@ def agent_from_dict(d: dict, base: AgentConfig | None = None) -> AgentConfig:
 
 def from_dict(d: dict) -> TrainConfig:
     """A TrainConfig from a dict of its fields (as `to_dict` writes); missing ones default."""
-    if not isinstance(d, dict):
-        raise ConfigError(f"train config must be a JSON object, got {d!r}")
-    types_ = field_types(TrainConfig)
-    unknown = sorted(set(d) - set(types_))
-    if unknown:
-        raise ConfigError(f"unknown train config fields {unknown}; valid fields: {', '.join(types_)}")
+    types_ = _field_types_of(d, TrainConfig, "train")
     fields = {k: coerce(v, types_[k], k) for k, v in d.items() if k != "agent"}
     if "agent" in d:
         fields["agent"] = agent_from_dict(d["agent"])
