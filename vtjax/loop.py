@@ -53,8 +53,8 @@ def log(message: str) -> None:
     tqdm.write(message, file=sys.stderr)
 
 
-def _crossed(prev: int, now: int, every: int) -> bool:
-    return now // every > prev // every
+def _crossed(prev: int, step: int, every: int) -> bool:
+    return step // every > prev // every
 
 
 def compile_all(jobs: dict) -> tuple[dict, dict, float]:
