@@ -1,5 +1,7 @@
 """DR Visual: perturbation sizes, identity = no DR bit for bit, keys change images, physics untouched."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -56,12 +58,28 @@ def test_light_perturbations_within_robosuite_sizes(setup, batch_params):
     assert np.abs(delta).max() <= 0.1 + 1e-6 and np.abs(delta).max() > 0.09
     angle = _angle(p.light_dir, np.asarray(d.light_dir)[None])
     assert angle.max() <= 0.35 + 1e-5 and angle.max() > 0.3
+    off = np.all(p.light_diffuse == 0, axis=-1)  # switched off: no direct light, ambient kept
+    assert 0.4 < off.mean() < 0.6
+    np.testing.assert_array_equal(p.light_active, 1.0)
     for name in ("light_ambient", "light_diffuse", "light_specular"):
-        value, base = getattr(p, name), np.asarray(getattr(d, name))[None]
+        value, base = getattr(p, name), np.broadcast_to(np.asarray(getattr(d, name)), getattr(p, name).shape)
         assert np.all((value >= 0) & (value <= 1))
-        assert np.abs(value - base).max() <= 0.1 + 1e-6
-        assert np.abs(value - base).max() > 0.09
-    assert 0.4 < p.light_active.mean() < 0.6
+        jitter = np.abs(value - base) if name == "light_ambient" else np.abs(value - base)[~off]
+        assert 0.09 < jitter.max() <= 0.1 + 1e-6
+
+
+def test_switched_off_lights_keep_their_ambient_unless_asked(setup):
+    d = setup[2]
+    keys = jax.random.split(jax.random.key(5), 64)
+    config = D.VisualDRConfig(randomize_camera=False, randomize_colors=False)
+    whole = dataclasses.replace(config, light_off_keeps_ambient=False)
+    draw = jax.jit(jax.vmap(D.randomize_visual, in_axes=(0, None, None)), static_argnums=2)
+    kept, gone = jax.device_get(draw(keys, d, config)), jax.device_get(draw(keys, d, whole))
+    off = gone.light_active == 0  # the same keys switch the same lights off
+    assert 0 < off.mean() < 1
+    np.testing.assert_array_equal(np.all(kept.light_diffuse == 0, -1) & np.all(kept.light_specular == 0, -1), off)
+    np.testing.assert_array_equal(kept.light_ambient, gone.light_ambient)  # ambient drawn, then kept when off
+    np.testing.assert_array_equal(kept.light_diffuse[~off], gone.light_diffuse[~off])
 
 
 def test_camera_perturbations_within_robosuite_sizes(setup, batch_params):

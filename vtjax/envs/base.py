@@ -269,7 +269,11 @@ class Env:
             return {}
         if "visual" not in self.dr:
             return self.visual_defaults
-        return render.randomize_visual(key, self.visual_defaults, render.VisualDRConfig(color_groups=self.colour_groups()))
+        return render.randomize_visual(key, self.visual_defaults, self.visual_dr_config())
+
+    def visual_dr_config(self) -> render.VisualDRConfig:
+        """What DR Visual draws for this task: robosuite's magnitudes, the task's colour groups."""
+        return render.VisualDRConfig(color_groups=self.colour_groups())
 
     def colour_groups(self) -> tuple[int, ...] | None:
         """Geoms that DR Visual recolours together (one group id per geom); None: each alone."""

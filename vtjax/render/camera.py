@@ -235,6 +235,29 @@ def shade(lights: Lights, params: VisualParams, hit_point, normal, geom_id, view
     return color
 
 
+def camera_pose(params: VisualParams, cam_xpos, cam_xmat, camera: int):
+    """World position ``[3]`` and orientation ``[3, 3]`` (columns: camera x, y, z) of camera
+    ``camera`` with this episode's perturbation (``cam_pos_offset``, ``cam_rot``) applied."""
+    xmat = jnp.reshape(jnp.asarray(cam_xmat, jnp.float32), (-1, 3, 3))[camera]
+    pos = jnp.asarray(cam_xpos, jnp.float32)[camera] + xmat @ params.cam_pos_offset[camera]
+    return pos, xmat @ params.cam_rot[camera]
+
+
+def project(point, cam_pos, cam_mat, fovy_deg, height: int, width: int):
+    """Image position ``[..., 2]`` (row, column; continuous, pixel centres at i + 0.5) of world
+    points ``point[..., 3]`` seen by a pinhole camera at ``cam_pos[..., 3]`` with orientation
+    ``cam_mat[..., 3, 3]`` and vertical field of view ``fovy_deg[...]``; the inverse of
+    :func:`camera_rays`. Points behind the camera get NaN. NumPy or JAX arrays."""
+    xp = jnp if any(isinstance(a, jnp.ndarray) for a in (point, cam_pos, cam_mat, fovy_deg)) else np
+    local = xp.einsum("...ji,...j->...i", cam_mat, xp.asarray(point) - cam_pos)
+    depth = -local[..., 2]
+    focal = (height / 2.0) / xp.tan(xp.deg2rad(fovy_deg) / 2.0)
+    depth = xp.where(depth > 0, depth, xp.nan)
+    col = width / 2.0 + focal * local[..., 0] / depth
+    row = height / 2.0 - focal * local[..., 1] / depth
+    return xp.stack([row, col], axis=-1)
+
+
 def tile_order(height: int, width: int, tile: int) -> tuple[np.ndarray, np.ndarray]:
     """Static pixel orders: ``order`` lists the pixels tile by tile (``tile x tile`` squares,
     row-major; edge tiles repeat their last row / column), ``inverse[p]`` is pixel p's place."""
@@ -263,9 +286,7 @@ def render_camera(scene: Scene, lights: Lights, params: VisualParams, geom_xpos,
             whose bounding spheres its rays may reach (``raycast.cone_may_hit``): the same
             image for less work on a CPU. None: ``ray_chunk`` rows at a time, every geom.
     """
-    cam_mat = jnp.reshape(jnp.asarray(cam_xmat, jnp.float32), (-1, 3, 3))[camera] @ params.cam_rot[camera]
-    cam_pos = jnp.asarray(cam_xpos, jnp.float32)[camera] + jnp.reshape(
-        jnp.asarray(cam_xmat, jnp.float32), (-1, 3, 3))[camera] @ params.cam_pos_offset[camera]
+    cam_pos, cam_mat = camera_pose(params, cam_xpos, cam_xmat, camera)
     d_cam, z_per_t = camera_rays(params.cam_fovy[camera], height, width)
     light_xpos, light_xdir = light_world(lights, params, xpos, xmat)
 

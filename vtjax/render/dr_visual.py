@@ -12,7 +12,13 @@ Defaults are robosuite 1.x ``DomainRandomizationWrapper``'s (SPEC section 3):
   direction rotated by a random axis-angle, axis uniform on the sphere, angle U(0, 0.35)
   rad; ambient / diffuse / specular += U(-0.1, 0.1) per channel (clipped to [0, 1] here);
   each light on or off with probability 1/2 (``randomize_active``). MuJoCo's headlight is
-  not a model light and is left alone, as in robosuite.
+  not a model light and is left alone, as in robosuite. A light switched off here loses
+  its diffuse and specular light but keeps its ambient (``light_off_keeps_ambient``):
+  robosuite's arena lights carry no ambient, so its switch removes direct light only, while
+  the vtjax scenes keep the ambient in the "sun"; switching that off whole darkened the
+  darkest frames by 77 % of their brightness against robosuite Lift's 50 %
+  (experiments/results/dr_visual/README.md). ``light_off_keeps_ambient=False`` switches
+  lights off whole, as ``model.light_active`` does.
 - camera (``CameraModder``): position += U(-0.01, 0.01) m per axis, orientation rotated by
   a random axis-angle with angle U(0, 0.087) rad, fovy += U(-5, 5) degrees. robosuite
   perturbs the camera's body-frame pose; here both perturbations are applied in the camera
@@ -52,6 +58,7 @@ class VisualDRConfig:
     light_diffuse: float = 0.1
     light_specular: float = 0.1
     randomize_light_active: bool = True
+    light_off_keeps_ambient: bool = True
     randomize_camera: bool = True
     camera_position_m: float = 0.01
     camera_rotation_rad: float = 0.087
@@ -94,16 +101,17 @@ def randomize_visual(key, defaults: VisualParams, config: VisualDRConfig = Visua
                                                      maxval=config.light_position_m)
         light_dir = jnp.einsum("lij,lj->li", random_rotation(keys[1], nl, config.light_direction_rad), p.light_dir)
         active = p.light_active
+        ambient = _jitter(keys[3], p.light_ambient, config.light_ambient)
+        diffuse = _jitter(keys[4], p.light_diffuse, config.light_diffuse)
+        specular = _jitter(keys[5], p.light_specular, config.light_specular)
         if config.randomize_light_active:
-            active = jax.random.bernoulli(keys[2], 0.5, (nl,)).astype(p.light_active.dtype)
-        p = p.replace(
-            light_pos=light_pos,
-            light_dir=light_dir,
-            light_ambient=_jitter(keys[3], p.light_ambient, config.light_ambient),
-            light_diffuse=_jitter(keys[4], p.light_diffuse, config.light_diffuse),
-            light_specular=_jitter(keys[5], p.light_specular, config.light_specular),
-            light_active=active,
-        )
+            on = jax.random.bernoulli(keys[2], 0.5, (nl,))
+            if config.light_off_keeps_ambient:
+                diffuse, specular = (jnp.where(on[:, None], x, 0.0) for x in (diffuse, specular))
+            else:
+                active = on.astype(p.light_active.dtype)
+        p = p.replace(light_pos=light_pos, light_dir=light_dir, light_ambient=ambient, light_diffuse=diffuse,
+                      light_specular=specular, light_active=active)
     if config.randomize_camera and p.cam_fovy.shape[0] > 0:
         nc = p.cam_fovy.shape[0]
         p = p.replace(
