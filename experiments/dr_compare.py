@@ -74,13 +74,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vtjax only, no robosuite venv needed (default: both stacks)")
     p.add_argument("--vtjax-config", action="append", default=[], metavar="NAME:FIELD=VALUE,...",
                    help="an extra vtjax row: VisualDRConfig fields over the task's own, e.g. "
-                        "'no_off:randomize_light_active=False' (repeatable; default: none)")
+                        "'no_off:randomize_light_active=False' (repeatable) (default: none)")
     p.add_argument("--sample-rows", type=count(1), default=6, help="episodes shown in frames.png (default: 6)")
     return p
 
 
-def parse_configs(items: list[str], base: render.VisualDRConfig) -> dict[str, render.VisualDRConfig]:
-    """{row name: config} of the --vtjax-config items, each over `base`."""
+def parse_configs(items: list[str]) -> dict[str, dict]:
+    """{row name: {VisualDRConfig field: value}} of the --vtjax-config items."""
     types_ = {k: v for k, v in field_types(render.VisualDRConfig).items() if k != "color_groups"}
     out = {}
     for item in items:
@@ -99,7 +99,7 @@ def parse_configs(items: list[str], base: render.VisualDRConfig) -> dict[str, re
                 changes[key] = coerce(value, types_[key], key)
             except ValueError as e:
                 raise UsageError(f"--vtjax-config {item!r}: {e}") from None
-        out[name] = dataclasses.replace(base, **changes)
+        out[name] = changes
     return out
 
 
@@ -234,8 +234,8 @@ def sample_grid(stacks: dict[str, dict[str, np.ndarray]], rows: int, path: pathl
 def run(argv=None) -> int:
     p = build_parser()
     args = p.parse_args(argv)
+    extra = parse_configs(args.vtjax_config)
     task_config = vtjax.make(args.task, sensors=("camera",), image_size=8).unwrapped.visual_dr_config()
-    extra = parse_configs(args.vtjax_config, task_config)
     py = None
     if not args.no_robosuite:
         py = benchmark.ensure_robosuite_venv(log=lambda m: print(m, file=sys.stderr))
@@ -247,7 +247,8 @@ def run(argv=None) -> int:
                 print(f"{stack}: {args.episodes} episodes ...", file=sys.stderr, flush=True)
                 stacks[stack] = robosuite_frames(py, args.episodes, args.size, args.seed, flags)
         print(f"vtjax: {args.episodes} episodes ...", file=sys.stderr, flush=True)
-        configs = {"reference": None, "full": task_config, **part_configs(task_config), **extra}
+        configs = {"reference": None, "full": task_config, **part_configs(task_config),
+                   **{name: dataclasses.replace(task_config, **changes) for name, changes in extra.items()}}
         stacks["vtjax"] = vtjax_frames(args.task, args.episodes, args.size, args.seed, configs)
     except RuntimeError as e:
         print(f"{PROG}: {e}", file=sys.stderr)

@@ -8,7 +8,7 @@ import pytest
 
 from .conftest import load_script
 
-SCRIPTS = ("run", "evaluate", "table1", "plots")
+SCRIPTS = ("run", "evaluate", "table1", "plots", "dr_compare")
 
 
 def _help_texts(parser: argparse.ArgumentParser) -> dict[str, str]:
