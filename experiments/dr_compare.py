@@ -55,8 +55,8 @@ MEASURES = {  # name: (label, scale for the table)
     "relative_brightness_change": ("mean brightness change (% of the reference's)", 100.0),
     "histogram_change": ("colour histogram change (TV distance, %)", 100.0),
     "histogram_shift": ("colour histogram shift (EMD, levels)", 1.0),
-    "pixel_shift": ("cube pixel shift (px)", 1.0),
-    "point_out_of_view": ("cube out of view (%)", 100.0),
+    "pixel_shift": ("object pixel shift (px)", 1.0),
+    "point_out_of_view": ("object out of view (%)", 100.0),
 }
 
 

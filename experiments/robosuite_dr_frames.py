@@ -13,16 +13,18 @@ source, and renders the same physics state, 84 px "agentview", before and after:
 
 - ``reference``: the state as the env made it, no randomisation;
 - ``full``: colour, camera and lighting modders together, in the wrapper's order;
-- ``lighting``, ``color``, ``camera``: each modder alone (fresh draws from the same stream).
+- ``lighting``, ``color``, ``camera``: each modder alone, with the same draws as in ``full``.
 
+Each modder draws from its own stream per episode (the wrapper shares one stream among them;
+the draws have the same distribution), so a part alone is exactly that part of ``full``.
 The dynamics modder (on in the wrapper's defaults) is left off: it is DR Dynamics, not what
-the paper calls DR Visual. Two things the wrapper cannot do on robosuite 1.5.2 are patched
-around, each without changing what is drawn: the wrapper asserts mujoco 3.1.1 before it builds
-its TextureModder (so the modders are built here with the same arguments and one shared
-random state), and the modder reads texture pixels from ``model.tex_rgb``, which mujoco >= 3.2
-calls ``tex_data``. robosuite 1.5.2 uploads a changed texture only when no offscreen context
-exists, which with a camera observation is never, so its texture draws never reach the image;
-``--upload-textures`` uploads them, as robosuite did with mujoco-py.
+the paper calls DR Visual. What the wrapper cannot do on robosuite 1.5.2 with mujoco 3.3.7 is
+patched around, without changing what is drawn: the wrapper asserts mujoco 3.1.1 before it
+builds its TextureModder (so the modders are built here, with the same arguments), and the
+modder reads ``model.tex_rgb`` and a single ``mat_texid`` per material, which mujoco >= 3.2
+stores as ``tex_data`` and one texture per role. robosuite 1.5.2 uploads a changed texture only
+when no offscreen context exists, which with a camera observation is never, so its texture
+draws never reach the image; ``--upload-textures`` uploads them (what the wrapper means to do).
 
 The camera pose of each frame (``data.cam_xpos``, ``data.cam_xmat``, ``model.cam_fovy``) and
 the cube's world position are saved, so the caller can project the cube with either pose.
@@ -144,8 +146,7 @@ def main(argv=None) -> int:
                          use_camera_obs=True, camera_names="agentview", camera_heights=args.size,
                          camera_widths=args.size, reward_shaping=True, hard_reset=False)
     env.reset()
-    random_state = np.random.RandomState(args.seed)
-    modders = make_modders(env.sim, random_state, args.upload_textures)
+    modders = make_modders(env.sim, np.random.RandomState(args.seed), args.upload_textures)
     names = ("reference", "full", *PARTS)
     frames = {n: [] for n in names}
     cams = {n: {"pos": [], "mat": [], "fovy": []} for n in names}
@@ -163,7 +164,12 @@ def main(argv=None) -> int:
         for m in modders.values():
             m.restore_defaults()
 
-    for _ in range(args.episodes):
+    def randomize(name, episode):
+        m = modders[name]
+        m.random_state = np.random.RandomState([args.seed, episode, WRAPPER_ORDER.index(name)])
+        m.randomize()
+
+    for episode in range(args.episodes):
         restore()
         env.reset()
         for m in modders.values():
@@ -172,11 +178,11 @@ def main(argv=None) -> int:
         render("reference")
         cube.append(np.array(env.sim.data.body_xpos[env.cube_body_id]))
         for name in WRAPPER_ORDER:
-            modders[name].randomize()
+            randomize(name, episode)
         render("full")
         for name in PARTS:
             restore()
-            modders[name].randomize()
+            randomize(name, episode)
             render(name)
         restore()
 
