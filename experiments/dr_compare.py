@@ -1,14 +1,14 @@
 """DR Visual side by side: what robosuite's DomainRandomizationWrapper and vtjax's dr="visual"
 do to the same kind of frame (Lift / TactileLift, 84 px "agentview", a fresh episode's state).
 
-    python experiments/dr_compare.py                  # 64 episodes each, a few minutes on 2 cores
+    python experiments/dr_compare.py                  # 64 episodes each, about 10 minutes on 2 cores
     python experiments/dr_compare.py --episodes 256 --out experiments/results/dr_visual
 
 Each stack renders every episode's state twice, as the env made it and randomised, so each
 frame is measured against itself without randomisation (vtjax.render.frame_change): mean
 absolute pixel change, near-black frames, the change of mean brightness and of the colour
-histogram, and the pixel shift of the cube's centre between the nominal and the perturbed
-camera. Each part (lighting, colour, camera) is also drawn alone.
+histogram, and the pixel shift of the task object's centre (Lift, TactileLift: the cube)
+between the nominal and the perturbed camera. Each part (lighting, colour, camera) is also drawn alone.
 
 robosuite runs in its own venv (created on first use as `experiments/benchmark.py --robosuite`
 does) through `experiments/robosuite_dr_frames.py`, twice: as robosuite 1.5.2 renders it (its
@@ -236,13 +236,11 @@ def run(argv=None) -> int:
     args = p.parse_args(argv)
     extra = parse_configs(args.vtjax_config)
     task_config = vtjax.make(args.task, sensors=("camera",), image_size=8).unwrapped.visual_dr_config()
-    py = None
-    if not args.no_robosuite:
-        py = benchmark.ensure_robosuite_venv(log=lambda m: print(m, file=sys.stderr))
     enable_compilation_cache()
     stacks = {}
     try:
-        if py is not None:
+        if not args.no_robosuite:
+            py = benchmark.ensure_robosuite_venv(log=lambda m: print(m, file=sys.stderr))
             for stack, flags in ROBOSUITE_STACKS.items():
                 print(f"{stack}: {args.episodes} episodes ...", file=sys.stderr, flush=True)
                 stacks[stack] = robosuite_frames(py, args.episodes, args.size, args.seed, flags)
