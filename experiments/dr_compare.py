@@ -37,11 +37,11 @@ import jax
 import numpy as np
 
 from vtjax import render
-from vtjax.checkpoint import coerce, field_types
+from vtjax.config import coerce, field_types
 from vtjax.cli import Parser, UsageError, count, enable_compilation_cache, script_main, write_atomic, write_json
 from vtjax.render import frame_change
 
-import benchmark  # the robosuite venv lives there
+from bench import robosuite as robosuite_venv  # the robosuite venv lives there
 
 PROG = "dr_compare.py"
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -153,7 +153,7 @@ def robosuite_frames(py: pathlib.Path, episodes: int, size: int, seed: int, extr
         cmd = [str(py), str(ROOT / "experiments" / "robosuite_dr_frames.py"), "--episodes", str(episodes),
                "--size", str(size), "--seed", str(seed), "--out", str(path), *extra]
         for gl in ("egl", "osmesa"):
-            done = subprocess.run(cmd, capture_output=True, text=True, env=benchmark._child_env(gl))
+            done = subprocess.run(cmd, capture_output=True, text=True, env=robosuite_venv._child_env(gl))
             if done.returncode == 0:
                 with np.load(path) as data:
                     out = {k: data[k] for k in data.files}
@@ -240,7 +240,7 @@ def run(argv=None) -> int:
     stacks = {}
     try:
         if not args.no_robosuite:
-            py = benchmark.ensure_robosuite_venv(log=lambda m: print(m, file=sys.stderr))
+            py = robosuite_venv.ensure_robosuite_venv(log=lambda m: print(m, file=sys.stderr))
             for stack, flags in ROBOSUITE_STACKS.items():
                 print(f"{stack}: {args.episodes} episodes ...", file=sys.stderr, flush=True)
                 stacks[stack] = robosuite_frames(py, args.episodes, args.size, args.seed, flags)

@@ -103,7 +103,7 @@ def main(argv=None) -> int:
     view = jax.jit(lambda s: env.render(s, camera="agentview", height=side, width=side)["rgb"])(state)
     big_imprint = np.repeat(np.repeat((rgb * 255).astype(np.uint8), 4, axis=0), 4, axis=1)
     gap = np.full((side, side // 16, 3), 255, np.uint8)
-    save_png(out / "camera_and_tactile.png", np.concatenate([np.asarray(view), gap, big_imprint], axis=1), scale=1)
+    save_png(out / "camera_and_tactile.png", np.concatenate([np.asarray(view), gap, big_imprint], axis=1), scale=2)
 
     # 3. Training: the library's run loop over a run folder, as run.py uses it: compiled chunks
     # of collection, replay and DrQ-v2 updates, then evaluations, metrics rows and a checkpoint.

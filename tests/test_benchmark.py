@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 import pytest
 
+from vtjax.cli import UsageError
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
@@ -30,7 +32,9 @@ def _load():
     return module
 
 
-bench = _load()
+benchmark = _load()
+from bench import agent, common, envs, report, robosuite  # noqa: E402  (experiments/ is on the path now)
+from bench import train as train_section  # noqa: E402
 TINY = ["--quick", "--no-write", "--use-cache", "--image-size", "16", "--seconds", "0"]
 
 
@@ -39,14 +43,14 @@ def _rows(rows, prefix):
 
 
 def test_agent_section_flax_and_torch():
-    rows, text = bench.benchmark(["--only", "agent", "--agent-batch", "4", "--agent-configs", "multipath", *TINY])
+    rows, text = benchmark.benchmark(["--only", "agent", "--agent-batch", "4", "--agent-configs", "multipath", *TINY])
     (flax,) = _rows(rows, "agent flax multipath")
     assert flax["rate"] > 0 and flax["compile_s"] > 0 and flax["unit"] == "updates/s" and flax["batch"] == 4
     assert flax["host_mb"] > 0
     assert "camera 9 ch + tactile 3 ch + proprio 42" in flax["note"]
     torch_rows = _rows(rows, "agent torch multipath")
     assert len(torch_rows) == 1
-    if bench.torch_available()[0]:
+    if agent.torch_available()[0]:
         assert all(r["rate"] > 0 for r in torch_rows)
         assert "vtjax / torch" in text
     else:
@@ -56,9 +60,9 @@ def test_agent_section_flax_and_torch():
 
 def test_agent_section_without_torch(monkeypatch):
     monkeypatch.setitem(sys.modules, "torch", None)  # `import torch` raises ImportError
-    ok, message = bench.torch_available()
+    ok, message = agent.torch_available()
     assert not ok and "pip install" in message
-    rows, text = bench.benchmark(["--only", "agent", "--agent-batch", "4", "--agent-configs", "singlepath", *TINY])
+    rows, text = benchmark.benchmark(["--only", "agent", "--agent-batch", "4", "--agent-configs", "singlepath", *TINY])
     (flax,) = _rows(rows, "agent flax singlepath")
     assert flax["rate"] > 0 and "1 encoder on 12 ch + proprio 42" in flax["note"]
     (torch_row,) = _rows(rows, "agent torch")
@@ -86,7 +90,7 @@ def test_torch_update_shapes():
 
 @pytest.mark.slow  # compiles a training chunk of its own: ~100 s on 2 cores from a cold cache
 def test_train_section_and_replay_bytes():
-    rows, text = bench.benchmark(["--only", "train", "--train-envs", "2", "--train-batch", "4", "--train-chunk", "2",
+    rows, text = benchmark.benchmark(["--only", "train", "--train-envs", "2", "--train-batch", "4", "--train-chunk", "2",
                                   "--train-capacity", "256", *TINY])
     (train,) = _rows(rows, "train ")
     assert train["batch"] == 2 and train["rate"] > 0 and train["compile_s"] > 0 and train["unit"] == "env steps/s"
@@ -100,7 +104,7 @@ def test_train_section_and_replay_bytes():
 
 @pytest.mark.slow  # compiles TactileLift's physics and full env under two policies: ~6 min on 2 cores
 def test_physics_render_env_rows_are_carried_under_both_policies():
-    rows, text = bench.benchmark(["--only", "physics,render,env", "--tasks", "tactile_lift", "--batch", "2", *TINY])
+    rows, text = benchmark.benchmark(["--only", "physics,render,env", "--tasks", "tactile_lift", "--batch", "2", *TINY])
     env = {r["policy"]: r for r in _rows(rows, "env ")}
     assert set(env) == {"random", "scripted"} and all(r["rate"] > 0 and r["batch"] == 2 for r in env.values())
     share = lambda r: float(r["note"].split("pad contact in ")[1].split("%")[0])  # noqa: E731
@@ -113,26 +117,26 @@ def test_physics_render_env_rows_are_carried_under_both_policies():
 
 
 def test_replay_bytes_per_transition_at_84_px():
-    full = bench.replay_bytes("tactile_reach", 84)
+    full = train_section.replay_bytes("tactile_reach", 84)
     assert full["rate"] == 28_310 and "target <= 30,000 B: met" in full["note"]
-    assert bench.replay_bytes("tactile_lift", 84)["rate"] == 35_386
+    assert train_section.replay_bytes("tactile_lift", 84)["rate"] == 35_386
 
 
 def test_robosuite_section():
-    if not bench._venv_ready(bench._venv_python(bench.ROBOSUITE_VENV)):
-        pytest.skip(f"no robosuite venv in {bench.ROBOSUITE_VENV} (python experiments/benchmark.py --only robosuite)")
-    rows, text = bench.benchmark(["--only", "robosuite", "--robosuite-envs", "Lift", *TINY[:-1], "0.2"])
+    if not robosuite._venv_ready(robosuite._venv_python(robosuite.ROBOSUITE_VENV)):
+        pytest.skip(f"no robosuite venv in {robosuite.ROBOSUITE_VENV} (python experiments/benchmark.py --only robosuite)")
+    rows, text = benchmark.benchmark(["--only", "robosuite", "--robosuite-envs", "Lift", *TINY[:-1], "0.2"])
     assert [r["what"] for r in rows] == ["robosuite Lift default", "robosuite Lift tuned", "robosuite Lift none"]
     assert all(r["rate"] > 0 and r["host_mb"] > 0 for r in rows)
     assert "mujoco 3.3.7" in rows[0]["note"] and "MUJOCO_GL=" in rows[0]["note"]
 
 
 def test_out_of_memory_is_recorded_and_larger_batches_skipped():
-    runner = bench.Runner()
+    runner = common.Runner()
 
     def fake(batch):
         if batch >= 8:
-            raise bench.PredictedOOM("out of memory (predicted): needs 9.0 GiB, 1.0 GiB free")
+            raise common.PredictedOOM("out of memory (predicted): needs 9.0 GiB, 1.0 GiB free")
         return {"rate": 10.0 * batch, "unit": "control steps/s", "compile_s": 0.1}
 
     for b in (4, 8, 16):
@@ -140,19 +144,19 @@ def test_out_of_memory_is_recorded_and_larger_batches_skipped():
     ok, oom, skipped = runner.rows
     assert ok["rate"] == 40.0 and oom["status"] == "OOM" and "needs 9.0 GiB" in oom["note"]
     assert skipped["status"] == "OOM" and "skipped: batch 8" in skipped["note"]
-    text = bench.table(runner.rows)
+    text = common.table(runner.rows)
     assert text.count("| OOM |") == 2
     with pytest.raises(ValueError):  # anything but out-of-memory propagates
         runner.run("env", "broken", 1, lambda: (_ for _ in ()).throw(ValueError("bug")))
-    assert bench.is_oom(RuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 1 bytes"))
+    assert common.is_oom(RuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 1 bytes"))
 
 
 def test_compile_predicts_out_of_memory(monkeypatch):
-    monkeypatch.setattr(bench, "free_memory_bytes", lambda: 1024)
-    with pytest.raises(bench.PredictedOOM):
-        bench._compile(jax.jit(lambda x: jnp.outer(x, x)), jnp.ones(1024))
-    monkeypatch.setattr(bench, "free_memory_bytes", lambda: None)
-    compiled, seconds = bench._compile(jax.jit(lambda x: x + 1), jnp.ones(4))
+    monkeypatch.setattr(common, "free_memory_bytes", lambda: 1024)
+    with pytest.raises(common.PredictedOOM):
+        common._compile(jax.jit(lambda x: jnp.outer(x, x)), jnp.ones(1024))
+    monkeypatch.setattr(common, "free_memory_bytes", lambda: None)
+    compiled, seconds = common._compile(jax.jit(lambda x: x + 1), jnp.ones(4))
     assert seconds >= 0 and float(compiled(jnp.ones(4))[0]) == 2.0
 
 
@@ -172,7 +176,7 @@ def test_ratios_and_memory_table():
             row("robosuite", "robosuite Door default", 1, 10.0),
             row("agent", "agent flax multipath 84px", 256, 1.0),
             row("agent", "agent torch multipath 84px", 256, 0.5)]
-    text = "\n".join(bench.ratios(rows))
+    text = "\n".join(report.ratios(rows))
     assert ("vtjax env tactile_lift (random actions, carried, batch 128) / robosuite Lift with camera: 50.0x"
             in text)
     assert "vtjax env tactile_lift (scripted actions, carried, batch 128) / robosuite Lift with camera: 40.0x" in text
@@ -181,7 +185,7 @@ def test_ratios_and_memory_table():
     assert "vtjax env tactile_lift, batch 128: scripted / random actions 0.80x (480 vs 600" in text
     assert "door, batch 128: scripted" not in text  # no scripted door row to pair
     assert "multipath 84px DrQ-v2 update, batch 256: vtjax / torch 2.00x" in text
-    memory = bench.memory_table(rows)
+    memory = report.memory_table(rows)
     assert "| env | 700 | - |" in memory and "| robosuite | 115 | - |" in memory
 
 
@@ -202,39 +206,55 @@ def test_rollout_carries_state_and_counts_contact_of_timed_calls_only():
     batch = 3
     s0 = State(data=jnp.zeros(batch), obs={}, reward=jnp.zeros(batch), done=jnp.zeros(batch, bool), metrics={},
                info={"n": jnp.zeros(batch, jnp.int32), "contact": jnp.zeros(batch, bool)})
-    act = bench.policy_actions(env, "random")
+    act = envs.policy_actions(env, "random")
     assert act(s0, jax.random.key(0)).shape == (batch, 2)
-    run = bench.rollout(env.step, act)
+    run = envs.rollout(env.step, act)
     carry = {"states": s0, "key": jax.random.key(1), "contacts": jnp.zeros(())}
     carry, kept = run(carry)
-    assert kept is None and int(carry["states"].info["n"][0]) == bench.STEPS_PER_CALL
-    assert float(carry["contacts"]) == batch * bench.STEPS_PER_CALL / 2  # steps 1, 3, ... of 10
-    _, kept = bench.rollout(env.step, act, keep=True)(carry)
-    assert kept.info["n"][:, 0].tolist() == list(range(11, 11 + bench.STEPS_PER_CALL))
-    compile_s, per_call, calls, out = bench.timed_rollout(lambda c: run(c)[0], carry, seconds=0)
+    assert kept is None and int(carry["states"].info["n"][0]) == envs.STEPS_PER_CALL
+    assert float(carry["contacts"]) == batch * envs.STEPS_PER_CALL / 2  # steps 1, 3, ... of 10
+    _, kept = envs.rollout(env.step, act, keep=True)(carry)
+    assert kept.info["n"][:, 0].tolist() == list(range(11, 11 + envs.STEPS_PER_CALL))
+    compile_s, per_call, calls, out = envs.timed_rollout(lambda c: run(c)[0], carry, seconds=0)
     assert calls == 1 and per_call > 0 and compile_s > 0
     # Warm-up calls, then one timed: each call starts where the last ended; contacts: the timed one only.
-    assert int(out["states"].info["n"][0]) == (2 + bench.WARMUP_CALLS) * bench.STEPS_PER_CALL
-    assert float(out["contacts"]) == batch * bench.STEPS_PER_CALL / 2
+    assert int(out["states"].info["n"][0]) == (2 + envs.WARMUP_CALLS) * envs.STEPS_PER_CALL
+    assert float(out["contacts"]) == batch * envs.STEPS_PER_CALL / 2
     with pytest.raises(ValueError, match="valid: random, scripted"):
-        bench.policy_actions(env, "greedy")
+        envs.policy_actions(env, "greedy")
 
 
 def test_flags():
-    args = bench.parse_args(["--robosuite", "--only", "env"])
+    args = benchmark.parse_args(["--robosuite", "--only", "env"])
     assert args.sections == ["env", "robosuite"]
-    args = bench.parse_args([])
-    assert args.sections == list(bench.DEFAULT_SECTIONS) and args.agent_batches == [256]
+    args = benchmark.parse_args([])
+    assert args.sections == list(benchmark.DEFAULT_SECTIONS) and args.agent_batches == [256]
     assert args.batches == [1, 16, 128] and args.seconds == 3.0
-    quick = bench.parse_args(["--quick", "--batch", "8"])
+    quick = benchmark.parse_args(["--quick", "--batch", "8"])
     assert quick.batches == [8] and quick.seconds == 0.5 and quick.tasks == ["tactile_reach"]
     assert args.policies == ["random", "scripted"]
-    assert bench.parse_args(["--policies", "scripted"]).policies == ["scripted"]
+    assert benchmark.parse_args(["--policies", "scripted"]).policies == ["scripted"]
     for bad in (["--only", "nope"], ["--batch", "0"], ["--image-size", "8"], ["--agent-configs", "x"],
                 ["--policies", "greedy"], ["--policies", ","]):
-        with pytest.raises(SystemExit):
-            bench.parse_args(bad)
-    assert bench.host_peak_mb() > 0 and isinstance(bench.reset_host_peak(), bool)
+        with pytest.raises(UsageError):
+            benchmark.parse_args(bad)
+    assert common.host_peak_mb() > 0 and isinstance(common.reset_host_peak(), bool)
+
+
+def test_bad_flags_exit_2_with_one_line_and_nothing_written(capsys):
+    before = (ROOT / "BENCHMARKS.md").read_text()
+    assert benchmark.main(["--only", "physics", "--tasks", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == "benchmark.py: error: unknown task 'nope'; valid tasks: tactile_reach, door, tactile_lift"
+    assert (ROOT / "BENCHMARKS.md").read_text() == before
+
+
+def test_every_section_has_its_module_in_the_registry():
+    import bench
+
+    assert list(bench.SECTIONS) == ["physics", "render", "env", "agent", "train", "robosuite"]
+    assert set(bench.DEFAULT_SECTIONS) == set(bench.SECTIONS) - {"robosuite"}
+    assert bench.SECTIONS["env"] is envs.run_env and bench.SECTIONS["robosuite"] is robosuite.run
 
 
 def test_robosuite_script_starts_without_vtjax(tmp_path):
@@ -251,7 +271,7 @@ def test_failed_baseline_is_a_row(capsys):
     def broken(*args):
         raise RuntimeError("robosuite Lift (default) failed: MUJOCO_GL=egl: no display")
 
-    row = bench.Runner().run("robosuite", "robosuite Lift default", 1, bench._tolerant(broken), "py")
+    row = common.Runner().run("robosuite", "robosuite Lift default", 1, robosuite._tolerant(broken), "py")
     assert row["rate"] is None and row["status"] == "failed" and "no display" in row["note"]
-    assert "| failed |" in bench.table([row])
+    assert "| failed |" in common.table([row])
     assert "baseline failed" in capsys.readouterr().err

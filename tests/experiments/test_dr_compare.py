@@ -46,11 +46,11 @@ def _check_frames(frames, episodes, size):
 
 @pytest.mark.slow
 def test_both_stacks_frames_measures_and_outputs(dr_compare, tmp_path):
-    import benchmark
+    from bench import robosuite as venv
 
-    py = benchmark._venv_python(benchmark.ROBOSUITE_VENV)
-    if not benchmark._venv_ready(py):
-        pytest.skip(f"no robosuite venv at {benchmark.ROBOSUITE_VENV} (experiments/benchmark.py --robosuite makes it)")
+    py = venv._venv_python(venv.ROBOSUITE_VENV)
+    if not venv._venv_ready(py):
+        pytest.skip(f"no robosuite venv at {venv.ROBOSUITE_VENV} (experiments/benchmark.py --robosuite makes it)")
     episodes, size = 2, 32
     stacks = {name: dr_compare.robosuite_frames(py, episodes, size, 0, flags)
               for name, flags in dr_compare.ROBOSUITE_STACKS.items()}

@@ -1,0 +1,11 @@
+"""experiments/benchmark.py's sections, one module each, and their registry: a section's
+`run(runner, args)` appends its rows to the runner."""
+
+from __future__ import annotations
+
+from bench import agent, envs, robosuite, train
+
+# In the order a run prints them; robosuite only on request.
+SECTIONS = {"physics": envs.run_physics, "render": envs.run_render, "env": envs.run_env, "agent": agent.run,
+            "train": train.run, "robosuite": robosuite.run}
+DEFAULT_SECTIONS = ("physics", "render", "env", "agent", "train")

@@ -1,0 +1,166 @@
+"""The agent section: flax DrQ-v2 updates/s beside a PyTorch DrQ-v2 update of the same shapes."""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import vtjax
+
+from bench.common import FULL_SENSORS, _timed
+
+# Agent configurations: (agent variant, sensors).
+AGENT_CONFIGS = {
+    "multipath": ("mp_drqv2", FULL_SENSORS),
+    "singlepath": ("sp_drqv2", FULL_SENSORS),
+    "camera-only": ("mp_drqv2", ("camera",)),
+}
+AGENT_TASK = "tactile_reach"  # palm: 1 tactile pad, 6-D actions, 14-D proprio
+
+
+@functools.lru_cache(maxsize=None)
+def frame_spec(task: str, sensors: tuple, size: int) -> tuple[dict, int]:
+    """(one env frame's fields as the training loop stores them, action size) of `task`."""
+    from vtjax.train import env_frame
+
+    kwargs = {"image_size": size} if any(s in sensors for s in ("camera", "tactile")) else {}
+    env = vtjax.make(task, sensors=tuple(sensors), **kwargs)
+    spec = jax.eval_shape(lambda k: (lambda s: env_frame(s.obs, s.info["contact"]))(env.reset(k)),
+                          jax.random.key(0))
+    return spec, env.action_size
+
+
+def random_agent_batch(spec: dict, action_size: int, batch: int, frame_stack: int, seed: int = 0) -> dict:
+    """A replay-sample-shaped batch of random stacked observations (as `replay.sample` returns)."""
+    from vtjax.agents import frame_stack as fs
+
+    rng = np.random.default_rng(seed)
+
+    def frames():
+        out = {}
+        for name, s in spec.items():
+            shape = (batch, frame_stack) + tuple(s.shape)
+            if s.dtype == jnp.uint8:
+                out[name] = rng.integers(0, 256, shape, dtype=np.uint8)
+            elif s.dtype == jnp.bool_:
+                out[name] = rng.random(shape) < 0.5
+            else:
+                out[name] = rng.standard_normal(shape, dtype=np.float32)
+        return fs.stack_frames(jax.tree.map(jnp.asarray, out))
+
+    return {"obs": frames(), "next_obs": frames(),
+            "action": jnp.asarray(rng.uniform(-1, 1, (batch, action_size)).astype(np.float32)),
+            "reward": jnp.asarray(rng.random(batch, dtype=np.float32)),
+            "discount": jnp.full((batch,), 0.99**3, jnp.float32)}
+
+
+def describe_agent_input(spec: dict, frame_stack: int, fusion: str) -> str:
+    parts = []
+    images = {k: spec[k].shape[-1] * frame_stack for k in ("camera", "tactile") if k in spec}
+    if fusion == "singlepath":
+        parts.append(f"1 encoder on {sum(images.values())} ch")
+    else:
+        parts += [f"{k} {c} ch" for k, c in images.items()]
+    if "proprio" in spec:
+        parts.append(f"proprio {spec['proprio'].shape[0] * frame_stack}")
+    return " + ".join(parts)
+
+
+def bench_agent_update(config_name: str, batch: int, size: int, updates_per_call: int, seconds: float) -> dict:
+    """Flax DrQ-v2 updates/s: `updates_per_call` updates in one compiled lax.scan, state donated."""
+    from vtjax.agents import drqv2, make_config
+
+    variant, sensors = AGENT_CONFIGS[config_name]
+    spec, action_size = frame_spec(AGENT_TASK, sensors, size)
+    spec = {k: v for k, v in spec.items() if k in sensors or (k == "contact" and "tactile" in sensors)}
+    config = make_config(variant, batch_size=batch)
+    # A copy: init's target critic shares the critic's buffers, and the state is donated.
+    state = jax.tree.map(jnp.copy, drqv2.init(jax.random.key(0), config, spec, action_size))
+    data = random_agent_batch(spec, action_size, batch, config.frame_stack)
+    step = jnp.int32(100_000)
+
+    def run(state, data, key):
+        def one(s, k):
+            s, metrics = drqv2.update(s, data, k, step)
+            return s, metrics["critic_loss"]
+        return jax.lax.scan(one, state, jax.random.split(key, updates_per_call))[0]
+
+    compile_s, per_call = _timed(jax.jit(run, donate_argnums=0), state, data, jax.random.key(1),
+                                 seconds=seconds, carry=True)
+    return {"rate": updates_per_call / per_call, "unit": "updates/s", "compile_s": compile_s,
+            "note": f"{describe_agent_input(spec, config.frame_stack, config.fusion)}; "
+                    f"compile: scan of {updates_per_call} update(s)"}
+
+
+def torch_available() -> tuple[bool, str]:
+    try:
+        import torch
+    except ImportError:
+        return False, ("skipped: torch not installed (pip install -e '.[bench]', or "
+                       "pip install torch==2.13.0 for the CPU build)")
+    return True, torch.__version__
+
+
+def bench_torch_update(config_name: str, batch: int, size: int, updates_per_call: int, seconds: float,
+                       threads: int | None = None) -> dict:
+    """PyTorch DrQ-v2 updates/s of the same shapes as `bench_agent_update` (eager, CPU)."""
+    import importlib.util
+
+    import torch
+
+    # Loaded from beside this script by path: the script may be loaded from elsewhere (the tests).
+    torch_drqv2 = sys.modules.get("torch_drqv2")
+    if torch_drqv2 is None:
+        spec = importlib.util.spec_from_file_location("torch_drqv2", pathlib.Path(__file__).parents[1] / "torch_drqv2.py")
+        torch_drqv2 = sys.modules["torch_drqv2"] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(torch_drqv2)
+
+    variant, sensors = AGENT_CONFIGS[config_name]
+    spec, action_size = frame_spec(AGENT_TASK, sensors, size)
+    stack = 3
+    channels = {k: spec[k].shape[-1] * stack for k in ("camera", "tactile") if k in sensors}
+    proprio = spec["proprio"].shape[0] * stack if "proprio" in sensors else 0
+    singlepath = variant == "sp_drqv2"
+    encoders = {"singlepath": sum(channels.values())} if singlepath else channels
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    agent = torch_drqv2.DrQV2(encoders, size, proprio, action_size, singlepath=singlepath)
+    data = torch_drqv2.random_batch(batch, channels, size, proprio, action_size)
+    t0 = time.perf_counter()
+    agent.update(data)  # first update (allocator warm-up): reported in the compile column
+    first_s = time.perf_counter() - t0
+    n, t0 = 0, time.perf_counter()
+    while True:
+        for _ in range(updates_per_call):
+            agent.update(data)
+        n += updates_per_call
+        elapsed = time.perf_counter() - t0
+        if elapsed >= seconds:
+            break
+    return {"rate": n / elapsed, "unit": "updates/s", "compile_s": None,
+            "note": f"torch {torch.__version__} eager, {torch.get_num_threads()} threads; "
+                    f"first update {first_s:.2f} s"}
+
+
+def run(runner, args) -> None:
+    have_torch, torch_msg = torch_available()
+    size, secs = args.image_size, args.seconds
+    for name in args.agent_configs:
+        for b in args.agent_batches:
+            runner.run("agent", f"agent flax {name} {size}px", b, bench_agent_update, name, b, size,
+                       args.updates_per_call, secs)
+            label = f"agent torch {name} {size}px"
+            if have_torch:
+                runner.run("agent", label, b, bench_torch_update, name, b, size, args.updates_per_call, secs,
+                           args.torch_threads)
+            else:
+                runner.run("agent", label, b, lambda: {"rate": None, "status": "skipped", "unit": "updates/s",
+                                                       "note": torch_msg})

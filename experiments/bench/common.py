@@ -1,0 +1,135 @@
+"""What every section shares: compile with the memory check, timed calls, the row runner and
+the markdown table of rows."""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+import time
+
+import jax
+
+from vtjax.memory import available_memory
+
+from hostmem import host_peak_mb, reset_host_peak  # a sibling module, shared with robosuite_bench.py
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+STEPS_PER_CALL = 10  # control steps per jitted call (a lax.scan), as a training loop does
+FULL_SENSORS = ("camera", "tactile", "proprio")
+
+
+def device_peak_mb() -> float | None:
+    """Largest allocator peak over local devices (MiB), or None where devices report no stats (CPU)."""
+    peaks = []
+    for d in jax.local_devices():
+        try:
+            stats = d.memory_stats()
+        except Exception:  # noqa: BLE001 - backends without allocator stats raise or return None
+            stats = None
+        if stats and "peak_bytes_in_use" in stats:
+            peaks.append(stats["peak_bytes_in_use"])
+    return max(peaks) / 2**20 if peaks else None
+
+
+def free_memory_bytes() -> int | None:
+    """Free memory of the default device (the library's estimate: MemAvailable on a CPU)."""
+    return available_memory(jax.local_devices()[0])[0]
+
+
+class PredictedOOM(MemoryError):
+    """The compiled program needs more memory than is free: not run (recorded as OOM)."""
+
+
+def is_oom(exc: BaseException) -> bool:
+    text = str(exc)
+    return isinstance(exc, MemoryError) or "RESOURCE_EXHAUSTED" in text or "out of memory" in text.lower()
+
+
+def _compile(fn, *args):
+    """(compiled, seconds): AOT-compiles jitted `fn` for `args`; raises PredictedOOM if it can't fit."""
+    jitted = fn if hasattr(fn, "lower") else jax.jit(fn)
+    t0 = time.perf_counter()
+    compiled = jitted.lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    try:
+        ma = compiled.memory_analysis()
+    except Exception:  # noqa: BLE001 - not every backend implements it
+        ma = None
+    free = free_memory_bytes()
+    if ma is not None and free:
+        need = ma.temp_size_in_bytes + ma.output_size_in_bytes - ma.alias_size_in_bytes
+        if need > 0.9 * free:
+            raise PredictedOOM(f"out of memory (predicted): needs {need / 2**30:.1f} GiB, "
+                               f"{free / 2**30:.1f} GiB free")
+    return compiled, compile_s
+
+
+def _call(fn, *args):
+    """Compiles (with the memory check) and runs `fn` once."""
+    compiled, _ = _compile(fn, *args)
+    return jax.block_until_ready(compiled(*args))
+
+
+def _timed(fn, *args, seconds: float, carry: bool = False):
+    """(compile s, s per call). With `carry`, each call's output is the next call's first argument."""
+    compiled, compile_s = _compile(fn, *args)
+    out = jax.block_until_ready(compiled(*args))  # warm-up
+    if carry:
+        args = (out,) + args[1:]
+    n, t0 = 0, time.perf_counter()
+    while True:
+        out = jax.block_until_ready(compiled(*args))
+        if carry:
+            args = (out,) + args[1:]
+        n += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= seconds:
+            return compile_s, elapsed / n
+
+
+@dataclasses.dataclass
+class Runner:
+    """Runs measurements into `rows`: per-row memory, OOM recorded, larger batches skipped after one."""
+
+    rows: list = dataclasses.field(default_factory=list)
+    oom_at: dict = dataclasses.field(default_factory=dict)  # what -> smallest batch that ran out
+
+    def run(self, section: str, what: str, batch: int, bench, *args, **kwargs) -> dict:
+        if what in self.oom_at and batch >= self.oom_at[what]:
+            row = {"what": what, "batch": batch, "rate": None, "status": "OOM",
+                   "note": f"skipped: batch {self.oom_at[what]} ran out of memory"}
+        else:
+            reset_host_peak()
+            try:
+                row = bench(*args, **kwargs)
+            except Exception as exc:  # noqa: BLE001 - only out-of-memory is recorded; the rest is raised
+                if not is_oom(exc):
+                    raise
+                self.oom_at[what] = min(batch, self.oom_at.get(what, batch))
+                row = {"what": what, "batch": batch, "rate": None, "status": "OOM",
+                       "note": str(exc).strip().splitlines()[0][:120]}
+                jax.clear_caches()
+            row.setdefault("what", what)
+            row.setdefault("batch", batch)
+            row.setdefault("host_mb", host_peak_mb())
+            row.setdefault("device_mb", device_peak_mb())
+        row["section"] = section
+        self.rows.append(row)
+        print(table([row]).splitlines()[-1], flush=True)
+        return row
+
+
+def _fmt(value, spec: str, empty: str = "") -> str:
+    return empty if value is None else format(value, spec)
+
+
+def table(rows: list[dict]) -> str:
+    out = ["| what | batch | rate | unit | compile s | host peak MB | device peak MB | note |",
+           "|---|---:|---:|---|---:|---:|---:|---|"]
+    for r in rows:
+        rate = r.get("status", "") if r.get("rate") is None else f"{r['rate']:,.{2 if r['rate'] < 10 else 0}f}"
+        out.append(f"| {r['what']} | {r['batch']} | {rate} | {r.get('unit', '')} | {_fmt(r.get('compile_s'), '.1f')} "
+                   f"| {_fmt(r.get('host_mb'), ',.0f')} | {_fmt(r.get('device_mb'), ',.0f')} | {r.get('note', '')} |")
+    return "\n".join(out)
+
+

@@ -1,0 +1,95 @@
+"""The report under a run's table: machine, versions, peak memory per section, and the run's
+side-by-side ratios."""
+
+from __future__ import annotations
+
+import os
+import platform
+
+import jax
+
+import vtjax
+from vtjax.runrecord import versions as package_versions
+
+from bench.agent import torch_available
+from bench.common import _fmt
+from bench.envs import POLICIES
+
+
+def versions() -> str:
+    """The versions line: Python and the packages the rows depend on (torch where installed)."""
+    v = package_versions()
+    out = (f"python {platform.python_version()}, jax {v['jax']} ({jax.default_backend()}), "
+           f"mujoco {v['mujoco']}, flax {v['flax']}, optax {v['optax']}")
+    ok, torch_version = torch_available()
+    return out + (f", torch {torch_version}" if ok else "")
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    devices = ", ".join(sorted({d.device_kind for d in jax.devices()}))
+    return f"{cpu}, {os.cpu_count()} cores, {len(jax.devices())} device(s): {devices}"
+
+
+def memory_table(rows: list[dict]) -> str:
+    out = ["| section | host peak MB | device peak MB |", "|---|---:|---:|"]
+    for section in dict.fromkeys(r["section"] for r in rows):
+        host = [r["host_mb"] for r in rows if r["section"] == section and r.get("host_mb") is not None]
+        dev = [r["device_mb"] for r in rows if r["section"] == section and r.get("device_mb") is not None]
+        out.append(f"| {section} | {_fmt(max(host) if host else None, ',.0f', '-')} "
+                   f"| {_fmt(max(dev) if dev else None, ',.0f', '-')} |")
+    return "\n".join(out)
+
+
+def _best(rows, section: str, prefix: str, suffix: str = ""):
+    """The fastest row of `section` whose `what` starts with `prefix` and ends with `suffix`."""
+    ok = [r for r in rows if r["section"] == section and r["what"].startswith(prefix) and r["what"].endswith(suffix)
+          and r.get("rate")]
+    return max(ok, key=lambda r: r["rate"]) if ok else None
+
+
+def ratios(rows: list[dict]) -> list[str]:
+    """The side-by-side ratios of this run: vtjax env (each task and policy, its fastest batch)
+    vs robosuite, scripted vs random actions, flax update vs torch update."""
+    lines = []
+    env_rows = [r for r in rows if r["section"] == "env" and r.get("rate") and r.get("task")]
+
+    def best(task, policy):
+        mine = [r for r in env_rows if r["task"] == task and r["policy"] == policy]
+        return max(mine, key=lambda r: r["rate"]) if mine else None
+
+    cells = [(t, p) for t in vtjax.TASKS for p in POLICIES if best(t, p)]
+    for variant, label in (("default", "with camera"), ("tuned", "with tuned camera")):
+        for rs_env, own in (("Lift", None), ("Door", "door")):
+            other = _best(rows, "robosuite", f"robosuite {rs_env} {variant}")
+            for task, policy in cells if other else ():
+                if own is None or task == own:
+                    r = best(task, policy)
+                    lines.append(f"vtjax env {task} ({policy} actions, carried, batch {r['batch']}) / robosuite "
+                                 f"{rs_env} {label}: {r['rate'] / other['rate']:.1f}x ({r['rate']:,.0f} vs "
+                                 f"{other['rate']:.1f} control steps/s)")
+    for task in vtjax.TASKS:
+        for b in sorted({r["batch"] for r in env_rows if r["task"] == task}):
+            pair = {r["policy"]: r for r in env_rows if r["task"] == task and r["batch"] == b}
+            if "random" in pair and "scripted" in pair:
+                lines.append(f"vtjax env {task}, batch {b}: scripted / random actions "
+                             f"{pair['scripted']['rate'] / pair['random']['rate']:.2f}x "
+                             f"({pair['scripted']['rate']:,.0f} vs {pair['random']['rate']:,.0f} control steps/s)")
+    for r in rows:
+        if r["section"] == "agent" and r["what"].startswith("agent flax") and r.get("rate"):
+            twin = r["what"].replace("agent flax", "agent torch")
+            other = [t for t in rows if t["what"] == twin and t["batch"] == r["batch"] and t.get("rate")]
+            if other:
+                lines.append(f"{r['what'].removeprefix('agent flax ')} DrQ-v2 update, batch {r['batch']}: vtjax / "
+                             f"torch {r['rate'] / other[0]['rate']:.2f}x ({r['rate']:.2f} vs "
+                             f"{other[0]['rate']:.2f} updates/s)")
+    return lines
+
+
