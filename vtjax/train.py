@@ -126,6 +126,12 @@ def _evaluation(cfg: TrainConfig, dr, episodes: int) -> Callable:
 
 
 @functools.lru_cache(maxsize=8)
+def _drop_camera(key, frame, p: float):
+    """`frame` with camera dropout: it acts on the frames the agent collects, so acting and the
+    replay both see the missing camera (per env and frame, a fraction p of training interactions)."""
+    return dict(frame, camera=camera_dropout(key, frame["camera"], p))
+
+
 def _make_train(cfg: TrainConfig) -> Trainer:
     agent_cfg = cfg.agent
     env = make_env(cfg, dr=agent_cfg.train_dr)
@@ -135,10 +141,7 @@ def _make_train(cfg: TrainConfig) -> Trainer:
     update_period = max(1, every // n)  # iterations between update rounds when n < every
     drops_camera = agent_cfg.camera_dropout > 0 and "camera" in cfg.sensors
 
-    def drop_camera(key, frame):
-        # Camera dropout acts on the frames the agent collects, so acting and the replay both
-        # see the missing camera (per env and frame, a fraction p of training interactions).
-        return dict(frame, camera=camera_dropout(key, frame["camera"], agent_cfg.camera_dropout))
+    drop_camera = functools.partial(_drop_camera, p=agent_cfg.camera_dropout)
 
     frame_spec = jax.eval_shape(lambda k: env_frame(env.reset(k).obs, env.reset(k).info["contact"]),
                                 jax.random.key(0))

@@ -158,12 +158,16 @@ def test_primitive_matches_ray_marching_and_normals(prim_model, prim_data, jit_c
     assert aligned.mean() > 0.97, f"normals aligned with the gradient: {aligned.mean():.3f}"  # edges differ
 
 
+def _alone(model, data, name):
+    """(radius, half-length, pos, mat, scene of that geom alone) of a capsule or cylinder."""
+    g = model.geom(name).id
+    r, h = model.geom_size[g][:2]
+    return (r, h, *_pose(data, g), S.scene_from_model(model, [g]))
+
+
 def test_capsule_from_one_origin_matches_per_ray_origins(prim_model, prim_data, jit_cast):
     # A shared origin (a camera) takes the capsule's one-cap-sphere entry; per-ray origins the full interval.
-    g = prim_model.geom("capsule").id
-    r, h = prim_model.geom_size[g][:2]
-    pos, mat = _pose(prim_data, g)
-    scene = S.scene_from_model(prim_model, [g])
+    r, h, pos, mat, scene = _alone(prim_model, prim_data, "capsule")
     rng = np.random.default_rng(2)
     # Outside (the side, past each cap, on the axis above a cap) and inside (between the caps, in a cap sphere).
     local_origins = [(0.3, 0.0, 0.0), (0.0, 0.05, h + 0.2), (0.02, -0.03, -h - 0.25), (0.0, 0.0, h + 0.1),
@@ -182,10 +186,7 @@ def test_capsule_from_one_origin_matches_per_ray_origins(prim_model, prim_data, 
 
 
 def test_cylinder_analytic_cap_and_side(prim_model, prim_data, jit_cast):
-    g = prim_model.geom("cylinder").id
-    r, h = prim_model.geom_size[g][:2]
-    pos, mat = _pose(prim_data, g)
-    scene = S.scene_from_model(prim_model, [g])
+    r, h, pos, mat, scene = _alone(prim_model, prim_data, "cylinder")
     rng = np.random.default_rng(1)
     n = 200
     # Cap: straight down the axis from local z = 0.3 at random (x, y), inside or outside the rim.
