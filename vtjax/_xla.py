@@ -1,12 +1,12 @@
 """XLA flags for CPU runs, applied before the JAX backend starts.
 
-Two flags make the CPU backend usable for this workload (both measured on a 2-core x86 box
-with jax 0.10.2):
+Two flags make the CPU backend usable for this workload (BENCHMARKS.md, "Numbers behind the
+code's choices", has what each is worth):
 
 * ``--xla_cpu_use_fusion_emitters=false`` works around an XLA CPU regression that makes
-    ``mjx.step`` about 300x slower (mujoco#2957, jax#33761).
-* ``--xla_cpu_experimental_ynn_fusion_type=`` turns off YNN fusions, which cut a DrQ-v2
-    update at batch 256 from 5.6 s to about 1.1-1.7 s.
+    ``mjx.step`` orders of magnitude slower (mujoco#2957, jax#33761).
+* ``--xla_cpu_experimental_ynn_fusion_type=`` turns off YNN fusions, which make the DrQ-v2
+    update several times slower.
 
 XLA reads ``XLA_FLAGS`` when the backend initialises (the first computation), not when
 ``jax`` is imported, so setting it from ``import vtjax`` works as long as nothing has run

@@ -5,14 +5,13 @@ Why: XLA CPU runs a convolution through its Eigen kernel only in the canonical f
 rewrites the transposed convolutions of a gradient into that form. Inside a ``while`` loop
 (``lax.scan``, ``fori_loop``: every training chunk) jaxlib 0.10.2 leaves the weight gradient
 as ``f01b_i01o->01bf`` and the input gradient as ``b01f_01oi->b01f``, which it emits as naive
-loops: measured on this 2-core CPU, one 32->32 channel 3x3 layer's gradient at batch 64 took
-4.6 s per call in a scan against 78 ms outside one (60x), and a batch-256 DrQ-v2 update in a
-scan ran for minutes.
+loops, so a DrQ-v2 update in a scan runs for minutes (BENCHMARKS.md, "Convolution gradients
+inside loops").
 
 `conv2d` computes the same forward convolution and writes both gradients as canonical
 convolutions of explicitly transposed operands (the weight gradient as a convolution over the
 batch axis, the input gradient as a full convolution with the flipped kernel), so they stay
-fast inside loops (86 ms per call in the same scan). Values equal `lax.conv_general_dilated`'s
+fast inside loops. Values equal `lax.conv_general_dilated`'s
 own gradient (tested). Compiled for any other platform (GPU: cuDNN) `conv2d` is
 `lax.conv_general_dilated` with its own gradient, unchanged; the choice follows the platform a
 computation is compiled for (`lax.platform_dependent`), not the default backend.

@@ -357,9 +357,8 @@ def cast(scene: Scene, geom_xpos, geom_xmat, origins, dirs, geom_mask=None, cull
             no more than that many geoms of one type overlap the sphere.
         max_per_type: see ``cull``; static int.
         ray_chunk: static int; cast this many rays at a time (``lax.map`` over chunks) so the
-            ``[rays, geoms]`` temporaries stay in cache. On 2 CPU cores with ~40 geoms an
-            84 x 84 batch of 16 casts 1.8x faster with chunks of 1176 rays than in one piece;
-            None casts all rays at once (what a GPU wants).
+            ``[rays, geoms]`` temporaries stay in cache, which is faster on a CPU (BENCHMARKS.md,
+            "Numbers behind the code's choices"); None casts all rays at once (what a GPU wants).
         may_hit: optional ``[ngeom]`` bool, the same for every chunk: False promises that no
             ray reaches the geom (:func:`cone_may_hit`), or that its hits do not matter
             (:func:`sphere_may_hit` around the segments of interest). Such a geom reads as a

@@ -86,8 +86,8 @@ def tactile_sensor(model: mujoco.MjModel, pad_geom: int | str, exclude_geoms: It
         collide_only: feel only geoms MuJoCo lets collide with the pad (contype/conaffinity,
             not on the pad's body): visual-only geoms are not felt. False: every geom of a
             supported type not on the pad's body.
-        max_per_type: enable bounding-sphere culling (see :class:`TactileSensor`): with ~40
-            felt geoms, ``max_per_type=2`` made an 84 x 84 imprint 2.9x faster on 2 CPU cores;
+        max_per_type: enable bounding-sphere culling (see :class:`TactileSensor`), several
+            times faster with many felt geoms (BENCHMARKS.md, "Numbers behind the code's choices");
             exact only while no more than that many geoms of one type reach into the pad's volume
             (count the table, the object and every protrusion of one type).
         ray_chunk: rays cast per step (see ``raycast.cast``).
