@@ -52,7 +52,7 @@ import sys
 import vtjax  # sets CPU XLA flags before jax starts
 import jax
 
-from vtjax.cli import Parser, UsageError, script_main, write_atomic
+from vtjax.cli import Parser, script_main, write_atomic
 from vtjax.config import ConfigError, check_image_size, check_task
 
 from bench import DEFAULT_SECTIONS, SECTIONS

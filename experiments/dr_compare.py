@@ -26,9 +26,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import pathlib
-import subprocess
 import sys
 import tempfile
 
@@ -37,7 +35,7 @@ import jax
 import numpy as np
 
 from vtjax import render
-from vtjax.config import coerce, field_types
+from vtjax.config import MIN_IMAGE_SIZE, coerce, field_types
 from vtjax.cli import Parser, UsageError, count, enable_compilation_cache, script_main, write_atomic, write_json
 from vtjax.render import frame_change
 
@@ -63,7 +61,7 @@ MEASURES = {  # name: (label, scale for the table)
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=count(1), default=64, help="episodes (frames) per stack (default: 64)")
-    p.add_argument("--size", type=count(8), default=84, help="camera height and width in pixels (default: 84)")
+    p.add_argument("--size", type=count(MIN_IMAGE_SIZE), default=84, help="camera height and width in pixels (default: 84)")
     p.add_argument("--seed", type=count(0), default=0, help="seed of both stacks' draws (default: 0)")
     p.add_argument("--task", choices=vtjax.TASKS, default="tactile_lift", metavar="TASK",
                    help=f"vtjax task, one of {', '.join(vtjax.TASKS)}; robosuite's side is always Lift "
@@ -147,20 +145,15 @@ def vtjax_frames(task_name: str, episodes: int, size: int, seed: int,
 
 def robosuite_frames(py: pathlib.Path, episodes: int, size: int, seed: int, extra: list[str]) -> dict[str, np.ndarray]:
     """robosuite_dr_frames.py's .npz, run in robosuite's venv (EGL, else OSMesa)."""
-    errors = []
     with tempfile.TemporaryDirectory() as tmp:
         path = pathlib.Path(tmp) / "frames.npz"
         cmd = [str(py), str(ROOT / "experiments" / "robosuite_dr_frames.py"), "--episodes", str(episodes),
                "--size", str(size), "--seed", str(seed), "--out", str(path), *extra]
-        for gl in ("egl", "osmesa"):
-            done = subprocess.run(cmd, capture_output=True, text=True, env=robosuite_venv._child_env(gl))
-            if done.returncode == 0:
-                with np.load(path) as data:
-                    out = {k: data[k] for k in data.files}
-                out["gl"] = np.asarray(gl)
-                return out
-            errors.append(f"MUJOCO_GL={gl}: " + (done.stderr.strip().splitlines() or ["(no output)"])[-1])
-    raise RuntimeError(f"robosuite_dr_frames.py failed: {' | '.join(errors)}")
+        _, gl = robosuite_venv.run_in_venv(cmd, "robosuite_dr_frames.py")
+        with np.load(path) as data:
+            out = {k: data[k] for k in data.files}
+    out["gl"] = np.asarray(gl)
+    return out
 
 
 def measure(frames: dict[str, np.ndarray], name: str) -> dict[str, np.ndarray]:
@@ -235,7 +228,7 @@ def run(argv=None) -> int:
     p = build_parser()
     args = p.parse_args(argv)
     extra = parse_configs(args.vtjax_config)
-    task_config = vtjax.make(args.task, sensors=("camera",), image_size=8).unwrapped.visual_dr_config()
+    task_config = vtjax.make(args.task, sensors=("camera",), image_size=args.size).unwrapped.visual_dr_config()
     enable_compilation_cache()
     stacks = {}
     try:

@@ -406,7 +406,7 @@ _MOVED = {"LoadedAgent": "vtjax.policy", "load_agent": "vtjax.policy", "save_pol
 
 
 def __getattr__(name: str):
-    # The names README.md documents here keep working; importing on use keeps this module below vtjax.policy.
+    # Callers that import these from here keep working; importing on use keeps this module below vtjax.policy.
     if name in _MOVED:
         import importlib
 

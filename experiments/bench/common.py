@@ -70,21 +70,30 @@ def _call(fn, *args):
     return jax.block_until_ready(compiled(*args))
 
 
-def _timed(fn, *args, seconds: float, carry: bool = False):
-    """(compile s, s per call). With `carry`, each call's output is the next call's first argument."""
-    compiled, compile_s = _compile(fn, *args)
-    out = jax.block_until_ready(compiled(*args))  # warm-up
-    if carry:
-        args = (out,) + args[1:]
+def repeat(call, seconds: float) -> tuple[int, float]:
+    """(calls, seconds elapsed) of `call()` repeated until `seconds` have passed, once at least."""
     n, t0 = 0, time.perf_counter()
     while True:
-        out = jax.block_until_ready(compiled(*args))
-        if carry:
-            args = (out,) + args[1:]
+        call()
         n += 1
         elapsed = time.perf_counter() - t0
         if elapsed >= seconds:
-            return compile_s, elapsed / n
+            return n, elapsed
+
+
+def _timed(fn, *args, seconds: float, carry: bool = False):
+    """(compile s, s per call). With `carry`, each call's output is the next call's first argument."""
+    compiled, compile_s = _compile(fn, *args)
+    state = {"args": args}
+
+    def call():
+        out = jax.block_until_ready(compiled(*state["args"]))
+        if carry:
+            state["args"] = (out,) + state["args"][1:]
+
+    call()  # warm-up
+    n, elapsed = repeat(call, seconds)
+    return compile_s, elapsed / n
 
 
 @dataclasses.dataclass

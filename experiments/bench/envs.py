@@ -14,10 +14,11 @@ import mujoco
 import vtjax
 from vtjax.envs import scripted
 
-from bench.common import FULL_SENSORS, STEPS_PER_CALL, _call, _compile, _timed
+from bench.common import FULL_SENSORS, STEPS_PER_CALL, _call, _compile, _timed, repeat
 
 ENV_PREFIX = "env camera+tactile+proprio"  # the env section's rows
 WARMUP_STEPS = 50  # control steps before timing: past an episode's start (arm at home, no contact)
+WARMUP_CALLS = -(-WARMUP_STEPS // STEPS_PER_CALL)
 POLICIES = ("random", "scripted")  # uniform random actions; the task's contact-rich scripted policy
 
 
@@ -46,9 +47,6 @@ def rollout(step, act, keep: bool = False):
     return lambda carry: jax.lax.scan(one, carry, None, length=STEPS_PER_CALL)
 
 
-WARMUP_CALLS = -(-WARMUP_STEPS // STEPS_PER_CALL)
-
-
 def start(env, batch: int, reset=None) -> dict:
     """The carry of `rollout` at `reset` (default env.reset) of `batch` envs."""
     return {"states": _call(jax.vmap(reset or env.reset), jax.random.split(jax.random.key(0), batch)),
@@ -61,14 +59,13 @@ def timed_rollout(run, carry: dict, seconds: float) -> tuple[float, float, int, 
     compiled, compile_s = _compile(run, carry)
     for _ in range(WARMUP_CALLS):
         carry = compiled(carry)
-    carry = jax.block_until_ready(dict(carry, contacts=jnp.zeros((), jnp.float32)))
-    n, t0 = 0, time.perf_counter()
-    while True:
-        carry = jax.block_until_ready(compiled(carry))
-        n += 1
-        elapsed = time.perf_counter() - t0
-        if elapsed >= seconds:
-            return compile_s, elapsed / n, n, carry
+    state = {"carry": jax.block_until_ready(dict(carry, contacts=jnp.zeros((), jnp.float32)))}
+
+    def call():
+        state["carry"] = jax.block_until_ready(compiled(state["carry"]))
+
+    n, elapsed = repeat(call, seconds)
+    return compile_s, elapsed / n, n, state["carry"]
 
 
 def _rollout_row(env, batch: int, step, policy: str, seconds: float) -> dict:
@@ -105,7 +102,7 @@ def trajectory_states(task: str, batch: int, policy: str, size: int):
     run = jax.jit(rollout(physics, act, keep=True))
     carry = start(env, batch, reset=core.reset_unobserved)
     for _ in range(WARMUP_CALLS):
-        carry, states = run(carry)
+        carry = run(carry)[0]
     return env, jax.block_until_ready(run(carry)[1])
 
 

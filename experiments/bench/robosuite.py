@@ -66,26 +66,34 @@ def _child_env(gl: str) -> dict:
     return env
 
 
+def run_in_venv(cmd: list[str], what: str, gls=("egl", "osmesa"), timeout: float | None = None):
+    """(the finished process, its MUJOCO_GL) of `cmd` in robosuite's venv, trying each GL
+    backend in turn; RuntimeError naming `what` and each backend's last stderr line if none runs."""
+    errors = []
+    for gl in gls:
+        done = subprocess.run(cmd, capture_output=True, text=True, env=_child_env(gl), timeout=timeout)
+        if done.returncode == 0:
+            return done, gl
+        errors.append(f"MUJOCO_GL={gl}: " + (done.stderr.strip().splitlines() or ["(no output)"])[-1])
+    raise RuntimeError(f"{what} failed: {' | '.join(errors)}")
+
+
 def bench_robosuite(py: pathlib.Path, env_name: str, variant: str, size: int, seconds: float,
                     horizon: int = 500) -> dict:
     """One robosuite row from `experiments/robosuite_bench.py` in its venv; EGL, else OSMesa."""
     cmd = [str(py), str(ROOT / "experiments" / "robosuite_bench.py"), "--env", env_name, "--camera", variant,
            "--size", str(size), "--seconds", str(seconds), "--horizon", str(horizon)]
-    errors = []
-    for gl in (("egl", "osmesa") if variant != "none" else ("disable",)):
-        done = subprocess.run(cmd, capture_output=True, text=True, env=_child_env(gl), timeout=600 + 4 * seconds)
-        if done.returncode == 0:
-            out = json.loads(done.stdout.strip().splitlines()[-1])
-            camera = {"default": f"{size}px camera, robosuite renderer defaults",
-                      "tuned": f"{size}px camera, shadows/reflections/anti-aliasing off",
-                      "none": "no camera"}[variant]
-            note = f"{camera}; robosuite {out['robosuite']}, mujoco {out['mujoco']}"
-            if out["gl"]:
-                note += f", MUJOCO_GL={out['gl']}"
-            return {"rate": out["steps_per_s"], "unit": "control steps/s", "compile_s": None,
-                    "host_mb": out["host_mb"], "device_mb": None, "note": note, "gl": out["gl"]}
-        errors.append(f"MUJOCO_GL={gl}: " + (done.stderr.strip().splitlines() or ["(no output)"])[-1])
-    raise RuntimeError(f"robosuite {env_name} ({variant}) failed: {' | '.join(errors)}")
+    done, _ = run_in_venv(cmd, f"robosuite {env_name} ({variant})",
+                          ("egl", "osmesa") if variant != "none" else ("disable",), timeout=600 + 4 * seconds)
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    camera = {"default": f"{size}px camera, robosuite renderer defaults",
+              "tuned": f"{size}px camera, shadows/reflections/anti-aliasing off",
+              "none": "no camera"}[variant]
+    note = f"{camera}; robosuite {out['robosuite']}, mujoco {out['mujoco']}"
+    if out["gl"]:
+        note += f", MUJOCO_GL={out['gl']}"
+    return {"rate": out["steps_per_s"], "unit": "control steps/s", "compile_s": None,
+            "host_mb": out["host_mb"], "device_mb": None, "note": note, "gl": out["gl"]}
 
 
 def _failed(exc: BaseException) -> dict:

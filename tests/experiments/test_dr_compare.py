@@ -17,6 +17,7 @@ def dr_compare():
 
 @pytest.mark.parametrize("argv, fragment", [
     (["--episodes", "0"], "--episodes: must be a positive integer"),
+    (["--size", "8"], "--size: must be an integer >= 16"),
     (["--task", "sideways"], "invalid choice: 'sideways'"),
     (["--vtjax-config", "lights_only"], "expected NAME:FIELD=VALUE"),
     (["--vtjax-config", "x:brightness=2"], "'brightness=2' is not FIELD=VALUE"),
@@ -54,7 +55,7 @@ def test_both_stacks_frames_measures_and_outputs(dr_compare, tmp_path):
     episodes, size = 2, 32
     stacks = {name: dr_compare.robosuite_frames(py, episodes, size, 0, flags)
               for name, flags in dr_compare.ROBOSUITE_STACKS.items()}
-    task_config = dr_compare.vtjax.make("tactile_lift", sensors=("camera",), image_size=8).unwrapped.visual_dr_config()
+    task_config = dr_compare.vtjax.make("tactile_lift", sensors=("camera",), image_size=size).unwrapped.visual_dr_config()
     configs = {"reference": None, "full": task_config, **dr_compare.part_configs(task_config)}
     stacks["vtjax"] = dr_compare.vtjax_frames("tactile_lift", episodes, size, 0, configs, batch=2)
     for frames in stacks.values():

@@ -15,10 +15,9 @@ Defaults are robosuite 1.x ``DomainRandomizationWrapper``'s (SPEC section 3):
   not a model light and is left alone, as in robosuite. A light switched off here loses
   its diffuse and specular light but keeps its ambient (``light_off_keeps_ambient``):
   robosuite's arena lights carry no ambient, so its switch removes direct light only, while
-  the vtjax scenes keep the ambient in the "sun", and switching that off whole took over
-  three quarters of the brightness from the darkest tenth of frames, against half in
-  robosuite Lift (experiments/results/dr_visual/README.md). ``light_off_keeps_ambient=False``
-  switches lights off whole, as ``model.light_active`` does.
+  the vtjax scenes keep most of their ambient in the "sun", which a whole switch would take
+  with it (experiments/results/dr_visual/README.md measures both).
+  ``light_off_keeps_ambient=False`` switches lights off whole, as ``model.light_active`` does.
 - camera (``CameraModder``): position += U(-0.01, 0.01) m per axis, orientation rotated by
   a random axis-angle with angle U(0, 0.087) rad, fovy += U(-5, 5) degrees. robosuite
   perturbs the camera's body-frame pose; here both perturbations are applied in the camera

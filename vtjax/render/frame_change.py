@@ -73,33 +73,42 @@ def shift_sensitivity(frames) -> np.ndarray:
     return 0.5 * (np.abs(np.diff(f, axis=1)).mean(axis=(1, 2, 3)) + np.abs(np.diff(f, axis=2)).mean(axis=(1, 2, 3)))
 
 
+def _project(point, pose, height: int, width: int) -> np.ndarray:
+    """Image positions ``[n, 2]`` of ``point[n, 3]`` under ``pose = (pos, mat, fovy_deg)``, in float64."""
+    return project(np.asarray(point, np.float64), *(np.asarray(x, np.float64) for x in pose), height, width)
+
+
+def _inside(rc, height: int, width: int) -> np.ndarray:
+    inside = (rc[..., 0] >= 0) & (rc[..., 0] < height) & (rc[..., 1] >= 0) & (rc[..., 1] < width)
+    return inside & np.all(np.isfinite(rc), axis=-1)
+
+
 def pixel_shift(point, reference_pose, pose, height: int, width: int) -> np.ndarray:
     """Distance ``[n]`` (pixels) between where world points ``point[n, 3]`` appear with the
     reference camera pose and with the perturbed one; a pose is ``(pos, mat, fovy_deg)``."""
-    a = project(np.asarray(point, np.float64), *(np.asarray(x, np.float64) for x in reference_pose), height, width)
-    b = project(np.asarray(point, np.float64), *(np.asarray(x, np.float64) for x in pose), height, width)
-    return np.linalg.norm(a - b, axis=-1)
+    return np.linalg.norm(_project(point, reference_pose, height, width) - _project(point, pose, height, width),
+                          axis=-1)
 
 
 def in_view(point, pose, height: int, width: int) -> np.ndarray:
     """bool ``[n]``: the point projects inside the image (and in front of the camera)."""
-    rc = project(np.asarray(point, np.float64), *(np.asarray(x, np.float64) for x in pose), height, width)
-    inside = (rc[..., 0] >= 0) & (rc[..., 0] < height) & (rc[..., 1] >= 0) & (rc[..., 1] < width)
-    return inside & np.all(np.isfinite(rc), axis=-1)
+    return _inside(_project(point, pose, height, width), height, width)
 
 
 def frame_changes(reference, frames, point, reference_pose, pose) -> dict[str, np.ndarray]:
     """Every per-frame measure by name (``[n]`` each) of ``frames`` against ``reference``."""
     h, w = np.asarray(frames).shape[1:3]
+    b, b_ref = brightness(frames), brightness(reference)
+    rc, rc_ref = _project(point, pose, h, w), _project(point, reference_pose, h, w)
     return {
         "mean_abs_change": mean_abs_change(reference, frames),
         "near_black": near_black(frames).astype(np.float64),
-        "brightness_change": brightness(frames) - brightness(reference),
-        "relative_brightness_change": brightness(frames) / np.maximum(brightness(reference), 1e-9) - 1.0,
+        "brightness_change": b - b_ref,
+        "relative_brightness_change": b / np.maximum(b_ref, 1e-9) - 1.0,
         "histogram_change": histogram_change(reference, frames),
         "histogram_shift": histogram_shift(reference, frames),
-        "pixel_shift": pixel_shift(point, reference_pose, pose, h, w),
-        "point_out_of_view": (~in_view(point, pose, h, w)).astype(np.float64),
+        "pixel_shift": np.linalg.norm(rc - rc_ref, axis=-1),
+        "point_out_of_view": (~_inside(rc, h, w)).astype(np.float64),
     }
 
 

@@ -169,9 +169,14 @@ def _capsule_entry(o, d, size):
     return jnp.where(missed | (t_near < 0), _INF, t_near)  # behind the origin: a miss, from outside
 
 
+def _from_capsule_axis(p, size):
+    """Points ``p[..., 3]`` (geom frame) less their nearest point of the capsule's segment."""
+    return p.at[..., 2].add(-jnp.clip(p[..., 2], -size[..., 1], size[..., 1]))
+
+
 def _inside_capsule(p, size):
     """bool: points ``p[..., 3]`` (geom frame) inside the capsule."""
-    q = p.at[..., 2].add(-jnp.clip(p[..., 2], -size[..., 1], size[..., 1]))
+    q = _from_capsule_axis(p, size)
     return jnp.sum(q * q, -1) <= size[..., 0] ** 2
 
 
@@ -209,8 +214,7 @@ def _normal_ellipsoid(p, size):
 
 
 def _normal_capsule(p, size):
-    axis_z = jnp.clip(p[..., 2], -size[..., 1], size[..., 1])
-    return _normalize(p.at[..., 2].add(-axis_z))
+    return _normalize(_from_capsule_axis(p, size))
 
 
 def _normal_cylinder(p, size):
