@@ -125,13 +125,13 @@ def _evaluation(cfg: TrainConfig, dr, episodes: int) -> Callable:
     return jax.jit(lambda agent, key: evaluate(agent, env, key, episodes))
 
 
-@functools.lru_cache(maxsize=8)
 def _drop_camera(key, frame, p: float):
     """`frame` with camera dropout: it acts on the frames the agent collects, so acting and the
     replay both see the missing camera (per env and frame, a fraction p of training interactions)."""
     return dict(frame, camera=camera_dropout(key, frame["camera"], p))
 
 
+@functools.lru_cache(maxsize=8)
 def _make_train(cfg: TrainConfig) -> Trainer:
     agent_cfg = cfg.agent
     env = make_env(cfg, dr=agent_cfg.train_dr)
