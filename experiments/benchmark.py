@@ -4,6 +4,7 @@
     python experiments/benchmark.py --robosuite          # ... and the robosuite baseline rows
     python experiments/benchmark.py --only physics --batch 1,16,128
     python experiments/benchmark.py --only env,robosuite --tasks tactile_lift --batch 1,16,128
+    python experiments/benchmark.py --only rounds --batch 128 --rounds 5 --seconds 5
     python experiments/benchmark.py --only agent --agent-batch 256,1024,4096
     python experiments/benchmark.py --quick --no-write   # every section, small sizes, minutes
     python experiments/benchmark.py --no-write           # print only
@@ -25,6 +26,10 @@ Sections:
     Door control steps/s with one camera (robosuite's renderer defaults, and tuned: shadows,
     reflections, anti-aliasing off) and with no camera, in its own virtual environment
     (robosuite 1.5.2 breaks on mujoco >= 3.12), created on first use in ``--robosuite-venv``.
+* ``rounds`` (only on request): robosuite Lift (default camera), each task's full env (carried,
+    at the largest ``--batch``) and robosuite Door timed in turn for ``--rounds`` rounds; each
+    ratio is taken per round, then its median and range are reported, so a machine whose speed
+    drifts moves both sides of a ratio together.
 
 The physics and env rows carry their states from call to call, as training does: each timed
 call starts where the last ended, after a reset and ``WARMUP_STEPS`` untimed control steps,
@@ -79,7 +84,7 @@ def _int_list(p, flag: str, text: str) -> list[int]:
 def parse_args(argv=None):
     p = Parser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--only", default=None,
-                   help=f"comma list of sections: {', '.join(SECTIONS)} (default: all but robosuite)")
+                   help=f"comma list of sections: {', '.join(SECTIONS)} (default: all but robosuite and rounds)")
     p.add_argument("--robosuite", action="store_true", help="add the robosuite section (creates its venv once)")
     p.add_argument("--tasks", default=None, help="comma list of tasks (default: all; --quick: tactile_reach)")
     p.add_argument("--batch", default=None,
@@ -104,6 +109,8 @@ def parse_args(argv=None):
     p.add_argument("--robosuite-envs", default=",".join(ROBOSUITE_ENVS), help="default: Lift,Door")
     p.add_argument("--robosuite-venv", type=pathlib.Path, default=ROBOSUITE_VENV,
                    help=f"robosuite's virtual environment (default {ROBOSUITE_VENV}; VTJAX_ROBOSUITE_VENV)")
+    p.add_argument("--rounds", type=int, default=5,
+                   help="rounds of the rounds section: each of its windows once per round (default 5)")
     p.add_argument("--seconds", type=float, default=None,
                    help="minimum timed seconds per measurement (default: 3; --quick: 0.5)")
     p.add_argument("--quick", action="store_true",
@@ -147,7 +154,7 @@ def parse_args(argv=None):
     args.train_batch = args.train_batch or 256
     args.train_chunk = args.train_chunk or (4 if q else 10)
     args.seconds = args.seconds if args.seconds is not None else (0.5 if q else 3.0)
-    for name in ("updates_per_call", "train_batch", "train_chunk", "train_capacity"):
+    for name in ("updates_per_call", "train_batch", "train_chunk", "train_capacity", "rounds"):
         if getattr(args, name) <= 0:
             p.error(f"--{name.replace('_', '-')} must be positive")
     if args.seconds < 0:

@@ -1,12 +1,13 @@
 """experiments/benchmark.py: the agent, train and robosuite sections at tiny sizes (16 px images,
 batches of 4, one timed call), the carried rollout (on a stand-in env; the real rows in the slow
-tier), the out-of-memory bookkeeping, the ratios and the flags.
+tier), the rounds section on stand-ins, the out-of-memory bookkeeping, the ratios and the flags.
 
 These prove the code paths run and the table holds their rows; no timing is asserted. The
 robosuite test needs robosuite's venv (`python experiments/benchmark.py --only robosuite`
 creates it once) and is skipped without it.
 """
 
+import functools
 import importlib.util
 import math
 import pathlib
@@ -33,7 +34,7 @@ def _load():
 
 
 benchmark = _load()
-from bench import agent, common, envs, report, robosuite  # noqa: E402  (experiments/ is on the path now)
+from bench import agent, common, envs, report, robosuite, rounds  # noqa: E402  (experiments/ is on the path now)
 from bench import train as train_section  # noqa: E402
 TINY = ["--quick", "--no-write", "--use-cache", "--image-size", "16", "--seconds", "0"]
 
@@ -220,6 +221,12 @@ def test_rollout_carries_state_and_counts_contact_of_timed_calls_only():
     # Warm-up calls, then one timed: each call starts where the last ended; contacts: the timed one only.
     assert int(out["states"].info["n"][0]) == (2 + envs.WARMUP_CALLS) * envs.STEPS_PER_CALL
     assert float(out["contacts"]) == batch * envs.STEPS_PER_CALL / 2
+    # A later window goes on from there (the rounds section's windows), counting its own contacts.
+    compiled, _, warm = envs.prepare(lambda c: run(c)[0], carry)
+    _, n1, after = envs.window(compiled, warm, seconds=0)
+    _, n2, later = envs.window(compiled, after, seconds=0)
+    assert int(later["states"].info["n"][0]) == int(warm["states"].info["n"][0]) + (n1 + n2) * envs.STEPS_PER_CALL
+    assert float(later["contacts"]) == n2 * batch * envs.STEPS_PER_CALL / 2
     with pytest.raises(ValueError, match="valid: random, scripted"):
         envs.policy_actions(env, "greedy")
 
@@ -230,12 +237,13 @@ def test_flags():
     args = benchmark.parse_args([])
     assert args.sections == list(benchmark.DEFAULT_SECTIONS) and args.agent_batches == [256]
     assert args.batches == [1, 16, 128] and args.seconds == 3.0
+    assert args.rounds == 5 and benchmark.parse_args(["--only", "rounds", "--rounds", "2"]).sections == ["rounds"]
     quick = benchmark.parse_args(["--quick", "--batch", "8"])
     assert quick.batches == [8] and quick.seconds == 0.5 and quick.tasks == ["tactile_reach"]
     assert args.policies == ["random", "scripted"]
     assert benchmark.parse_args(["--policies", "scripted"]).policies == ["scripted"]
     for bad in (["--only", "nope"], ["--batch", "0"], ["--image-size", "8"], ["--agent-configs", "x"],
-                ["--policies", "greedy"], ["--policies", ","]):
+                ["--policies", "greedy"], ["--policies", ","], ["--rounds", "0"]):
         with pytest.raises(UsageError):
             benchmark.parse_args(bad)
     assert common.host_peak_mb() > 0 and isinstance(common.reset_host_peak(), bool)
@@ -252,8 +260,8 @@ def test_bad_flags_exit_2_with_one_line_and_nothing_written(capsys):
 def test_every_section_has_its_module_in_the_registry():
     import bench
 
-    assert list(bench.SECTIONS) == ["physics", "render", "env", "agent", "train", "robosuite"]
-    assert set(bench.DEFAULT_SECTIONS) == set(bench.SECTIONS) - {"robosuite"}
+    assert list(bench.SECTIONS) == ["physics", "render", "env", "agent", "train", "robosuite", "rounds"]
+    assert set(bench.DEFAULT_SECTIONS) == set(bench.SECTIONS) - {"robosuite", "rounds"}
     assert bench.SECTIONS["env"] is envs.run_env and bench.SECTIONS["robosuite"] is robosuite.run
 
 
@@ -275,3 +283,57 @@ def test_failed_baseline_is_a_row(capsys):
     assert row["rate"] is None and row["status"] == "failed" and "no display" in row["note"]
     assert "| failed |" in common.table([row])
     assert "baseline failed" in capsys.readouterr().err
+
+
+def test_rounds_time_each_window_once_per_round_and_take_ratios_per_round(monkeypatch):
+    """The rounds section on stand-ins: robosuite Lift, then each task's env, then robosuite Door,
+    once per round; each ratio divides rates of the same round."""
+    calls = []
+    speed = iter([2.0, 1.0, 2.0])  # the machine's speed after each round: both sides of a ratio move
+
+    def fake_robosuite(py, env_name, variant, size, seconds):
+        calls.append(env_name)
+        return {"rate": {"Lift": 10.0, "Door": 20.0}[env_name] * current["speed"]}
+
+    def fake_env(task, policy, batch, size, seconds):
+        def timed():
+            calls.append(f"{task} {policy}")
+            return {"tactile_lift": 300.0, "door": 500.0}[task] * current["speed"] * (0.5 if policy == "scripted" else 1)
+        return timed
+
+    current = {"speed": 1.0}
+
+    def log(message):
+        current["speed"] = next(speed)
+
+    monkeypatch.setattr(rounds, "ensure_robosuite_venv", lambda venv: "py")
+    monkeypatch.setattr(rounds, "bench_robosuite", fake_robosuite)
+    monkeypatch.setattr(rounds, "_env_window", fake_env)
+    monkeypatch.setattr(rounds, "alternate", functools.partial(rounds.alternate, log=log))
+    rows, text = benchmark.benchmark(["--only", "rounds", "--tasks", "tactile_lift,door", "--policies", "random,scripted",
+                                      "--batch", "4,8", "--rounds", "3", *TINY])
+    per_round = ["Lift", "tactile_lift random", "tactile_lift scripted", "door random", "door scripted", "Door"]
+    assert calls == per_round * 3
+    by = {r["what"].removeprefix("rounds: "): r for r in rows}
+    lift = by["env camera+tactile+proprio 16px tactile_lift, random"]
+    assert lift["rates"] == [300.0, 600.0, 300.0] and lift["rate"] == 300.0 and lift["batch"] == 8
+    assert lift["ratios"] == {"Lift": [30.0, 30.0, 30.0]}  # the drift cancels round by round
+    door = by["env camera+tactile+proprio 16px door, scripted"]
+    assert door["ratios"] == {"Lift": [25.0] * 3, "Door": [12.5] * 3}
+    assert by["robosuite Door default"]["rates"] == [20.0, 40.0, 20.0] and "ratios" not in by["robosuite Door default"]
+    assert "median of 3 rounds (300.0-600.0)" in lift["note"] and "/ robosuite Lift: 30.0x (30.0-30.0x)" in lift["note"]
+    assert ("rounds: vtjax env door (scripted actions, carried, batch 8) / robosuite Door with camera, timed in "
+            "turn: median 12.5x (12.5-12.5x over 3 rounds)") in text
+    assert "| rounds: robosuite Lift default | 1 | 10 | control steps/s |" in text
+
+
+def test_rounds_without_robosuite_is_one_failed_row(monkeypatch, capsys):
+    def no_venv(venv):
+        raise RuntimeError("no network")
+
+    monkeypatch.setattr(rounds, "ensure_robosuite_venv", no_venv)
+    rows, _ = benchmark.benchmark(["--only", "rounds", *TINY])
+    (row,) = rows
+    assert row["status"] == "failed" and "no network" in row["note"]
+    with pytest.raises(ValueError, match="rounds differ: 2 against 3"):
+        rounds.round_ratios([1.0, 2.0], [1.0, 2.0, 3.0])

@@ -53,19 +53,32 @@ def start(env, batch: int, reset=None) -> dict:
             "key": jax.random.key(1), "contacts": jnp.zeros((), jnp.float32)}
 
 
-def timed_rollout(run, carry: dict, seconds: float) -> tuple[float, float, int, dict]:
-    """(compile s, s per call, timed calls, carry) of `run` carried from call to call, after
-    WARMUP_CALLS untimed calls; the returned carry's contacts count the timed calls only."""
+def prepare(run, carry: dict) -> tuple[object, float, dict]:
+    """(compiled run, compile s, carry after WARMUP_CALLS untimed calls) of `run` from `carry`."""
     compiled, compile_s = _compile(run, carry)
     for _ in range(WARMUP_CALLS):
         carry = compiled(carry)
-    state = {"carry": jax.block_until_ready(dict(carry, contacts=jnp.zeros((), jnp.float32)))}
+    return compiled, compile_s, jax.block_until_ready(carry)
+
+
+def window(compiled, carry: dict, seconds: float) -> tuple[float, int, dict]:
+    """(s per call, calls, carry) of `compiled` timed for `seconds` from `carry`, each call
+    starting where the last ended; the returned carry's contacts count this window only."""
+    state = {"carry": dict(carry, contacts=jnp.zeros((), jnp.float32))}
 
     def call():
         state["carry"] = jax.block_until_ready(compiled(state["carry"]))
 
     n, elapsed = repeat(call, seconds)
-    return compile_s, elapsed / n, n, state["carry"]
+    return elapsed / n, n, state["carry"]
+
+
+def timed_rollout(run, carry: dict, seconds: float) -> tuple[float, float, int, dict]:
+    """(compile s, s per call, timed calls, carry) of `run` carried from call to call, after
+    WARMUP_CALLS untimed calls; the returned carry's contacts count the timed calls only."""
+    compiled, compile_s, carry = prepare(run, carry)
+    per_call, calls, carry = window(compiled, carry, seconds)
+    return compile_s, per_call, calls, carry
 
 
 def _rollout_row(env, batch: int, step, policy: str, seconds: float) -> dict:

@@ -14,6 +14,7 @@ from vtjax.runrecord import versions as package_versions
 from bench.agent import torch_available
 from bench.common import _fmt
 from bench.envs import POLICIES
+from bench.rounds import spread
 
 
 def versions() -> str:
@@ -57,7 +58,8 @@ def _best(rows, section: str, prefix: str, suffix: str = ""):
 
 def ratios(rows: list[dict]) -> list[str]:
     """The side-by-side ratios of this run: vtjax env (each task and policy, its fastest batch)
-    vs robosuite, scripted vs random actions, flax update vs torch update."""
+    vs robosuite, scripted vs random actions, the rounds' per-round ratios, flax update vs torch
+    update."""
     lines = []
     env_rows = [r for r in rows if r["section"] == "env" and r.get("rate") and r.get("task")]
 
@@ -82,6 +84,12 @@ def ratios(rows: list[dict]) -> list[str]:
                 lines.append(f"vtjax env {task}, batch {b}: scripted / random actions "
                              f"{pair['scripted']['rate'] / pair['random']['rate']:.2f}x "
                              f"({pair['scripted']['rate']:,.0f} vs {pair['random']['rate']:,.0f} control steps/s)")
+    for r in rows:
+        for rs_env, values in (r.get("ratios") or {}).items() if r["section"] == "rounds" else ():
+            m, lo, hi = spread(values)
+            lines.append(f"rounds: vtjax env {r['task']} ({r['policy']} actions, carried, batch {r['batch']}) / "
+                         f"robosuite {rs_env} with camera, timed in turn: median {m:.1f}x ({lo:.1f}-{hi:.1f}x "
+                         f"over {len(values)} rounds)")
     for r in rows:
         if r["section"] == "agent" and r["what"].startswith("agent flax") and r.get("rate"):
             twin = r["what"].replace("agent flax", "agent torch")
