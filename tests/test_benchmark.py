@@ -293,7 +293,7 @@ def test_rounds_time_each_window_once_per_round_and_take_ratios_per_round(monkey
 
     def fake_robosuite(py, env_name, variant, size, seconds):
         calls.append(env_name)
-        return {"rate": {"Lift": 10.0, "Door": 20.0}[env_name] * current["speed"]}
+        return {"rate": {"Lift": 10.0, "Door": 20.0}[env_name] * current["speed"], "note": f"{env_name} camera"}
 
     def fake_env(task, policy, batch, size, seconds):
         def timed():
@@ -324,7 +324,7 @@ def test_rounds_time_each_window_once_per_round_and_take_ratios_per_round(monkey
     assert "median of 3 rounds (300.0-600.0)" in lift["note"] and "/ robosuite Lift: 30.0x (30.0-30.0x)" in lift["note"]
     assert ("rounds: vtjax env door (scripted actions, carried, batch 8) / robosuite Door with camera, timed in "
             "turn: median 12.5x (12.5-12.5x over 3 rounds)") in text
-    assert "| rounds: robosuite Lift default | 1 | 10 | control steps/s |" in text
+    assert "| rounds: robosuite Lift default | 1 | 10 | control steps/s |  |  |  | Lift camera; median of 3" in text
 
 
 def test_rounds_without_robosuite_is_one_failed_row(monkeypatch, capsys):

@@ -70,9 +70,11 @@ def _rows(rates: dict[str, list[float]], meta: dict[str, dict]) -> list[dict]:
     rows = []
     for name, values in rates.items():
         median, lo, hi = spread(values)
-        row = dict(meta[name], what=f"rounds: {name}", rate=median, rates=values, unit="control steps/s",
-                   compile_s=None, host_mb=None, device_mb=None)
-        note = f"median of {len(values)} rounds ({lo:,.1f}-{hi:,.1f}): " + ", ".join(f"{v:,.1f}" for v in values)
+        about = meta[name].get("about")
+        row = dict({k: v for k, v in meta[name].items() if k != "about"}, what=f"rounds: {name}", rate=median,
+                   rates=values, unit="control steps/s", compile_s=None, host_mb=None, device_mb=None)
+        note = (f"{about}; " if about else "") + f"median of {len(values)} rounds ({lo:,.1f}-{hi:,.1f}): "
+        note += ", ".join(f"{v:,.1f}" for v in values)
         task = meta[name].get("task")
         for rs_env in ("Lift", OWN_ROBOSUITE.get(task)) if task else ():
             baseline = f"robosuite {rs_env} default"
@@ -95,8 +97,14 @@ def run(runner, args) -> None:
 
     def robosuite_window(env_name: str) -> None:
         name = f"robosuite {env_name} default"
-        windows[name] = lambda: bench_robosuite(py, env_name, "default", size, seconds)["rate"]
         meta[name] = {"batch": 1}
+
+        def timed() -> float:
+            out = bench_robosuite(py, env_name, "default", size, seconds)
+            meta[name]["about"] = out["note"]  # its camera, robosuite and mujoco versions, GL backend
+            return out["rate"]
+
+        windows[name] = timed
 
     if "Lift" in args.robosuite_envs:
         robosuite_window("Lift")
