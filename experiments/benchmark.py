@@ -150,6 +150,9 @@ def parse_args(argv=None):
     if bad or not args.policies:
         p.error(f"unknown policy(s) {bad}; valid: {', '.join(POLICIES)}")
     args.robosuite_envs = [e for e in args.robosuite_envs.split(",") if e]
+    bad = [e for e in args.robosuite_envs if e not in ROBOSUITE_ENVS]
+    if bad or not args.robosuite_envs:
+        p.error(f"unknown robosuite env(s) {bad}; valid: {', '.join(ROBOSUITE_ENVS)}")
     args.updates_per_call = args.updates_per_call or (1 if q else 5)
     args.train_batch = args.train_batch or 256
     args.train_chunk = args.train_chunk or (4 if q else 10)

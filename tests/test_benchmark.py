@@ -243,7 +243,8 @@ def test_flags():
     assert args.policies == ["random", "scripted"]
     assert benchmark.parse_args(["--policies", "scripted"]).policies == ["scripted"]
     for bad in (["--only", "nope"], ["--batch", "0"], ["--image-size", "8"], ["--agent-configs", "x"],
-                ["--policies", "greedy"], ["--policies", ","], ["--rounds", "0"]):
+                ["--policies", "greedy"], ["--policies", ","], ["--rounds", "0"],
+                ["--robosuite-envs", "Stack"]):
         with pytest.raises(UsageError):
             benchmark.parse_args(bad)
     assert common.host_peak_mb() > 0 and isinstance(common.reset_host_peak(), bool)

@@ -123,6 +123,6 @@ def run(runner, args) -> None:
         # the external baseline failed mid-run: one failed row, no half-made ratios
         runner.run("rounds", "rounds: robosuite", 1, _failed, exc)
         return
-    jax.clear_caches()
+    jax.clear_caches()  # the compiled envs' memory goes before any later section
     for row in _rows(rates, meta):
         runner.run("rounds", row["what"], row["batch"], lambda r=row: r)
