@@ -1,7 +1,7 @@
 """The rounds section: robosuite's camera envs and each task's full env timed in turn, round
 after round, so that the two rates of each ratio come from the same minutes of the machine.
 
-A VM's speed can drift by 2x between runs and within one; rows timed minutes apart then carry
+A VM's speed can drift between runs and within one; rows timed minutes apart then carry
 that drift into their ratio. Here every round times robosuite Lift (default camera), each
 task's carried env, then robosuite Door, and a ratio is taken per round before its median.
 """
