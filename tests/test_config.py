@@ -63,6 +63,8 @@ def test_validate_raises_config_error_naming_the_field_and_the_valid_values():
         validate(TrainConfig(sensors=("camera", "camera")))
     with pytest.raises(ConfigError, match="num_envs must be a positive integer, got 0"):
         validate(TrainConfig(num_envs=0))
+    with pytest.raises(ConfigError, match="agent.update_every_steps must be a positive integer, got 0"):
+        validate(TrainConfig(agent=make_config("mp_drqv2", update_every_steps=0)))
     with pytest.raises(ConfigError, match=r"agent.discount must be in \(0, 1\], got 1.5"):
         validate(TrainConfig(agent=make_config("mp_drqv2", discount=1.5)))
     with pytest.raises(ConfigError, match="tactile_gate needs the 'tactile' sensor"):

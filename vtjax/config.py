@@ -131,7 +131,7 @@ class TrainConfig:
     """A training run: the env, the agent, and how collection and evaluation are laid out."""
 
     task: str = "tactile_reach"
-    sensors: tuple[str, ...] = ("camera", "tactile", "proprio")
+    sensors: tuple[str, ...] = DEFAULT_SENSORS["pixels"]
     agent: AgentConfig = dataclasses.field(default_factory=lambda: make_config("mp_drqv2"))
     # "flag": the help of a positive-int command-line flag of experiments/run.py (--num-envs, ...).
     num_envs: int = dataclasses.field(default=1, metadata={"flag": "parallel training envs"})
@@ -196,7 +196,8 @@ def validate(config: TrainConfig | AgentConfig, sensors=None) -> None:
     check_image_size(config.image_size)
     _need(config.agent.num_train_steps > 0, f"steps must be positive, got {config.agent.num_train_steps}")
     every, n = config.agent.update_every_steps, config.num_envs
-    _need(not (n % every and every % n), f"num_envs ({n}) must divide or be a multiple of update_every_steps "
+    # a zero period is _check_ranges' to report, not a division by zero here
+    _need(not (every > 0 and n % every and every % n), f"num_envs ({n}) must divide or be a multiple of update_every_steps "
                                          f"({every}) so the update-to-data ratio stays exact")
     _check_ranges(config)
 
@@ -242,8 +243,7 @@ def _validate_agent(config: AgentConfig, sensors: tuple) -> None:
     check(0.0 < config.critic_target_tau <= 1.0, f"critic_target_tau must be in (0, 1], got {config.critic_target_tau}")
 
 
-_POSITIVE_AGENT_INTS = ("feature_dim", "hidden_dim", "batch_size", "update_every_steps", "replay_capacity",
-                        "num_train_steps")
+_POSITIVE_AGENT_INTS = ("feature_dim", "hidden_dim", "batch_size", "update_every_steps", "replay_capacity")
 
 
 def _check_ranges(cfg: TrainConfig) -> None:

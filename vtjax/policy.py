@@ -67,9 +67,8 @@ def save_policy(path: str | pathlib.Path, agent, step: int) -> None:
     """Writes what evaluation needs of `agent` (its encoder and actor variables) and `step` to
     one .npz file, atomically: a crash mid-write leaves the previous file, never a partial one.
 
-    A fraction of a whole checkpoint (TactileReach, camera + tactile: 19 MiB against 152 MiB for
-    the agent with its critic and Adam states), for runs that keep no checkpoints
-    (run.py --checkpoint-every 0). `load_policy` reads it back.
+    A fraction of a whole checkpoint (no critic, target or Adam states), for runs that keep no
+    checkpoints (run.py --checkpoint-every 0). `load_policy` reads it back.
     """
     path = pathlib.Path(path)
     arrays = {"step": np.asarray(int(step), np.int64)}
