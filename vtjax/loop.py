@@ -193,13 +193,11 @@ class _Group:
         cfg, seeds, one = self.cfg, self.seeds, self.one
         self.ckpts = {s: ckpt.Checkpoints(self.run_dirs[s] / ckpt.CHECKPOINT_DIR, keep=self.opts.keep,
                                           cleanup_tmp=True) for s in seeds}
-        state_gb = sum(x.nbytes for x in jax.tree.leaves(self.ts)) / 1e9
         buffer = getattr(self.ts, "buffer", None)
-        replay_gb = sum(x.nbytes for x in jax.tree.leaves(buffer)) / 1e9
         each = "" if one else " per seed"
         slots = f"{buffer.reward.size // len(seeds):,} transitions{each}, " if buffer is not None else ""
-        log(f"{self.position}train state {state_gb:.2f} GB (replay {slots}{replay_gb:.2f} GB: agent.replay_capacity "
-            f"{cfg.agent.replay_capacity:,} or what {cfg.steps:,} steps write, whichever is less), about what "
+        log(f"{self.position}train state {gb(nbytes(self.ts))} (replay {slots}{gb(nbytes(buffer))}: "
+            f"agent.replay_capacity {cfg.agent.replay_capacity:,} or what {cfg.steps:,} steps write, whichever is less), about what "
             f"{'each checkpoint writes' if one else 'the checkpoints write together'} before compression")
         fns, compile_s, self.compile_wall = compile_all({
             "train_chunk": ((self.trainer if one else self.multi).train_chunk, (self.ts,)),
@@ -224,6 +222,7 @@ class _Group:
         self.ts, summary = self.chunk_fn(self.ts)
         summary = jax.device_get(summary)
         chunk_s = time.perf_counter() - t0
+        self.chunk_end = time.time()  # the rows' "time": the chunk's end, before any evaluation
         prev, self.step = self.step, int(np.max(np.asarray(self.ts.step)))
         own = {s: summary if self.one else {k: np.asarray(v)[j] for k, v in summary.items()}
                for j, s in enumerate(self.seeds)}
@@ -237,11 +236,14 @@ class _Group:
         bad = first_nonfinite(own, self.ts.agent, stacked=not self.one)
         if bad is not None:
             s, what = bad
-            latest = self.ckpts[s].latest_step()
-            kept = (f"the newest good checkpoint is step {latest} in {self.ckpts[s].directory}" if latest is not None
-                    else "no checkpoint was written yet")
-            raise NonFinite(f"training diverged: non-finite {what} at step {self.step} (the chunk of steps "
-                            f"{prev}-{self.step}, seed {s}); stopped without logging or saving that chunk; {kept}")
+            raise self.diverged(s, f"{what} at step {self.step} (the chunk of steps {prev}-{self.step}, seed {s})")
+
+    def diverged(self, s: int, what: str) -> NonFinite:
+        """The error that stops a diverged run: `what` was non-finite; where seed `s` can resume."""
+        latest = self.ckpts[s].latest_step()
+        kept = (f"the newest good checkpoint is step {latest} in {self.ckpts[s].directory}" if latest is not None
+                else "no checkpoint was written yet")
+        return NonFinite(f"training diverged: non-finite {what}; stopped without logging or saving that chunk; {kept}")
 
     def evaluate(self, j: int, at: int) -> tuple[dict, float]:
         t0 = time.perf_counter()
@@ -255,15 +257,13 @@ class _Group:
             self.last_result[s], eval_s = self.evaluate(j, self.step)
             self.last_eval[s] = {**eval_summary(self.last_result[s]), "eval_s": eval_s}
             if not math.isfinite(self.last_eval[s]["eval_return_mean"]):
-                raise NonFinite(f"training diverged: non-finite evaluation return at step {self.step} (seed {s}); "
-                                f"stopped without logging or saving that chunk; the newest good checkpoint is step "
-                                f"{self.ckpts[s].latest_step()} in {self.ckpts[s].directory}")
+                raise self.diverged(s, f"evaluation return at step {self.step} (seed {s})")
 
     def log_rows(self, prev: int, own: dict, chunk_s: float, evaluated: bool) -> dict:
         """Each seed's metrics row of this chunk, written; the evaluation lines when it evaluated."""
         rows = {}
         for s in self.seeds:
-            rows[s] = {"step": self.step, "time": time.time(), "wall_s": None, "chunk_s": chunk_s,
+            rows[s] = {"step": self.step, "time": self.chunk_end, "wall_s": None, "chunk_s": chunk_s,
                        "env_steps_per_s": (self.step - prev) * len(self.seeds) / chunk_s,
                        "updates_per_s": float(own[s].get("updates", 0.0)) / chunk_s,
                        "compile_s": self.compile_wall if prev == self.start_step else None, **summary_row(own[s]),

@@ -13,13 +13,13 @@ import csv
 import io
 import json
 import math
-import os
 import pathlib
 import sys
 import time
 
 import numpy as np
 
+from vtjax.cli import write_atomic
 from vtjax.runfolders import METRICS_CSV, METRICS_JSONL
 
 
@@ -118,9 +118,7 @@ class Metrics:
                     and r["step"] <= step and r["step"] not in seen and (not kept or r["step"] > kept[-1]["step"])):
                 kept.append(r)
                 seen.add(r["step"])
-        tmp = self.jsonl_path.with_name(self.jsonl_path.name + ".tmp")
-        tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
-        os.replace(tmp, self.jsonl_path)
+        write_atomic(self.jsonl_path, "".join(json.dumps(r) + "\n" for r in kept))
         self.columns = self.columns_of(kept[0]) if kept else None
         if self.columns:
             buf = io.StringIO()
@@ -128,9 +126,7 @@ class Metrics:
             writer.writeheader()
             for r in kept:
                 writer.writerow({k: "" if r.get(k) is None else r[k] for k in self.columns})
-            tmp = self.csv_path.with_name(self.csv_path.name + ".tmp")
-            tmp.write_text(buf.getvalue())
-            os.replace(tmp, self.csv_path)
+            write_atomic(self.csv_path, buf.getvalue())
         elif self.csv_path.exists():
             self.csv_path.unlink()
         return kept
