@@ -146,6 +146,7 @@ def main(argv=None) -> int:
                          use_camera_obs=True, camera_names="agentview", camera_heights=args.size,
                          camera_widths=args.size, reward_shaping=True, hard_reset=False)
     env.reset()
+    # The modders need a state to be built; randomize() gives each draw its own (seed, episode, part) state.
     modders = make_modders(env.sim, np.random.RandomState(args.seed), args.upload_textures)
     names = ("reference", "full", *PARTS)
     frames = {n: [] for n in names}

@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import functools
-import importlib.util
-import pathlib
-import sys
 import time
 
 import jax
@@ -14,7 +11,7 @@ import numpy as np
 
 import vtjax
 
-from bench.common import FULL_SENSORS, _timed
+from bench.common import FULL_SENSORS, _timed, repeat
 
 # Agent configurations: (agent variant, sensors).
 AGENT_CONFIGS = {
@@ -111,16 +108,8 @@ def torch_available() -> tuple[bool, str]:
 def bench_torch_update(config_name: str, batch: int, size: int, updates_per_call: int, seconds: float,
                        threads: int | None = None) -> dict:
     """PyTorch DrQ-v2 updates/s of the same shapes as `bench_agent_update` (eager, CPU)."""
-    import importlib.util
-
     import torch
-
-    # Loaded from beside this script by path: the script may be loaded from elsewhere (the tests).
-    torch_drqv2 = sys.modules.get("torch_drqv2")
-    if torch_drqv2 is None:
-        spec = importlib.util.spec_from_file_location("torch_drqv2", pathlib.Path(__file__).parents[1] / "torch_drqv2.py")
-        torch_drqv2 = sys.modules["torch_drqv2"] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(torch_drqv2)
+    import torch_drqv2  # beside this package in experiments/, which is on the path as bench is
 
     variant, sensors = AGENT_CONFIGS[config_name]
     spec, action_size = frame_spec(AGENT_TASK, sensors, size)
@@ -137,15 +126,8 @@ def bench_torch_update(config_name: str, batch: int, size: int, updates_per_call
     t0 = time.perf_counter()
     agent.update(data)  # first update (allocator warm-up): reported in the compile column
     first_s = time.perf_counter() - t0
-    n, t0 = 0, time.perf_counter()
-    while True:
-        for _ in range(updates_per_call):
-            agent.update(data)
-        n += updates_per_call
-        elapsed = time.perf_counter() - t0
-        if elapsed >= seconds:
-            break
-    return {"rate": n / elapsed, "unit": "updates/s", "compile_s": None,
+    calls, elapsed = repeat(lambda: [agent.update(data) for _ in range(updates_per_call)], seconds)
+    return {"rate": calls * updates_per_call / elapsed, "unit": "updates/s", "compile_s": None,
             "note": f"torch {torch.__version__} eager, {torch.get_num_threads()} threads; "
                     f"first update {first_s:.2f} s"}
 

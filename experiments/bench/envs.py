@@ -5,7 +5,6 @@ under random or scripted actions."""
 from __future__ import annotations
 
 import functools
-import time
 
 import jax
 import jax.numpy as jnp
@@ -142,14 +141,8 @@ def bench_c_mujoco(task: str, seconds: float) -> dict:
     d = mujoco.MjData(m)
     d.qpos[:7] = vtjax.envs.panda.INIT_QPOS
     mujoco.mj_forward(m, d)
-    n, t0 = 0, time.perf_counter()
-    while True:  # at least one round of 100 steps
-        for _ in range(100):
-            mujoco.mj_step(m, d)
-        n += 100
-        if time.perf_counter() - t0 >= seconds:
-            break
-    rate = n / (time.perf_counter() - t0)
+    rounds, elapsed = repeat(lambda: [mujoco.mj_step(m, d) for _ in range(100)], seconds)  # rounds of 100 steps
+    rate = 100 * rounds / elapsed
     return {"rate": rate / env.n_substeps, "unit": "control steps/s", "compile_s": 0.0,
             "note": f"{rate:,.0f} physics steps/s"}
 
@@ -169,6 +162,7 @@ def run_render(runner, args) -> None:
                 for what in ("camera", "tactile"):
                     runner.run("render", f"{what} {args.image_size}px {task}, {policy}", b, bench_render, task, b,
                                args.seconds, what, args.image_size, policy)
+    trajectory_states.cache_clear()  # its states would hold memory through the later sections
 
 
 def run_env(runner, args) -> None:

@@ -20,7 +20,7 @@ from bench.rounds import spread
 def versions() -> str:
     """The versions line: Python and the packages the rows depend on (torch where installed)."""
     v = package_versions()
-    out = (f"python {platform.python_version()}, jax {v['jax']} ({jax.default_backend()}), "
+    out = (f"python {v['python']}, jax {v['jax']} ({jax.default_backend()}), "
            f"mujoco {v['mujoco']}, flax {v['flax']}, optax {v['optax']}")
     ok, torch_version = torch_available()
     return out + (f", torch {torch_version}" if ok else "")
@@ -49,10 +49,9 @@ def memory_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def _best(rows, section: str, prefix: str, suffix: str = ""):
-    """The fastest row of `section` whose `what` starts with `prefix` and ends with `suffix`."""
-    ok = [r for r in rows if r["section"] == section and r["what"].startswith(prefix) and r["what"].endswith(suffix)
-          and r.get("rate")]
+def _best(rows, section: str, prefix: str):
+    """The fastest row of `section` whose `what` starts with `prefix`."""
+    ok = [r for r in rows if r["section"] == section and r["what"].startswith(prefix) and r.get("rate")]
     return max(ok, key=lambda r: r["rate"]) if ok else None
 
 

@@ -9,7 +9,7 @@ import jax
 import numpy as np
 
 from bench.agent import frame_spec
-from bench.common import FULL_SENSORS, _call, _compile
+from bench.common import FULL_SENSORS, _call, _compile, repeat
 
 REPLAY_TARGET_BYTES = 30_000  # target: camera + palm tactile at most 30 KB per transition
 
@@ -44,14 +44,14 @@ def bench_train(num_envs: int, size: int, batch_size: int, chunk_steps: int, cap
         ts, summary = jax.block_until_ready(compiled(ts))
         if int(ts.step) >= cfg.agent.num_seed_frames + num_envs:
             break
-    chunks, updates, t0 = 0, 0.0, time.perf_counter()
-    while True:
-        ts, summary = jax.block_until_ready(compiled(ts))
-        chunks += 1
-        updates += float(summary["updates"])
-        elapsed = time.perf_counter() - t0
-        if elapsed >= seconds:
-            break
+    state = {"ts": ts, "updates": 0.0}
+
+    def chunk():
+        state["ts"], summary = jax.block_until_ready(compiled(state["ts"]))
+        state["updates"] += float(summary["updates"])
+
+    chunks, elapsed = repeat(chunk, seconds)
+    updates = state["updates"]
     return {"rate": chunks * chunk_steps * num_envs / elapsed, "unit": "env steps/s", "compile_s": compile_s,
             "note": f"{updates / elapsed:.2f} updates/s; compile: train_chunk ({chunk_steps} iterations); "
                     f"init {init_s:.1f} s with its compile"}

@@ -102,7 +102,7 @@ def frame_changes(reference, frames, point, reference_pose, pose) -> dict[str, n
     rc, rc_ref = _project(point, pose, h, w), _project(point, reference_pose, h, w)
     return {
         "mean_abs_change": mean_abs_change(reference, frames),
-        "near_black": near_black(frames).astype(np.float64),
+        "near_black": (b < NEAR_BLACK_LEVEL).astype(np.float64),
         "brightness_change": b - b_ref,
         "relative_brightness_change": b / np.maximum(b_ref, 1e-9) - 1.0,
         "histogram_change": histogram_change(reference, frames),
