@@ -4,6 +4,7 @@
     python experiments/run.py --task door --agent mp_drqv2_tac_gate --seeds 5
     python experiments/run.py --preset quick --out runs/smoke        # whole pipeline in minutes
     python experiments/run.py --resume runs/smoke --steps 8000       # continue a run
+    python experiments/run.py --task door --teacher experiments/results/door/state   # a distilled student
 
 Run folder (vtjax.runfolders): config.json (the resolved config, the seeds, package versions,
 command lines), eval.json (the seeds' final evaluations in brief) and one folder seed_<n>/ per
@@ -12,6 +13,10 @@ seed, also for one seed, holding metrics.csv + metrics.jsonl (one row per chunk)
 (the newest few) and videos/ (the final evaluation's first --videos episodes as GIFs, camera
 beside the tactile imprints, and as mp4s where imageio-ffmpeg is installed). Several seeds
 train together in one compiled program (--seed-layout).
+
+With --teacher the run distils a trained state policy into the pixel agent (vtjax.distill:
+DAgger with behaviour cloning, the GPU-less way to a pixel policy): the same run folder, whose
+config.json names the teacher under "distill", and the "distill" preset's student defaults.
 
 Reliability: every input is validated before anything is built or written (exit status 2);
 a replay that does not fit the memory is refused up front; checkpoints are atomic and a
@@ -37,10 +42,11 @@ import vtjax  # sets CPU XLA flags before jax starts
 
 from vtjax import config as config_lib
 from vtjax import loop
-from vtjax.cli import (AGENT_TYPES, TRAIN_SETTABLE, TRAIN_TYPES, Parser, UsageError, count,
+from vtjax.checkpoint import CheckpointError
+from vtjax.cli import (AGENT_TYPES, DISTILL_TYPES, TRAIN_SETTABLE, TRAIN_TYPES, Parser, UsageError, count,
                        enable_compilation_cache, parse_set)
-from vtjax.config import (DEFAULT_SENSORS, INT32_MAX, SENSORS, TRAIN_DR, VARIANTS, ConfigError, TrainConfig,
-                          check_sensors)
+from vtjax.config import (DEFAULT_SENSORS, INT32_MAX, SENSORS, TRAIN_DR, VARIANTS, ConfigError, DistillConfig,
+                          TrainConfig, check_sensors, distill_from_dict, to_dict)
 from vtjax.guards import NonFinite, StopFlag, Stopped
 from vtjax.runfolders import VIDEO_DIR
 from vtjax.runrecord import RunFolderExists, RunOptions, check_resume, read_resume_record
@@ -54,13 +60,21 @@ EXIT_OK, EXIT_USAGE, EXIT_NONFINITE = 0, 2, 3
 
 # Presets: TrainConfig fields and agent fields over the variant's. "paper" is the defaults
 # (SPEC sections 4-5). "quick" runs the whole pipeline (seed frames, updates, evaluations,
-# checkpoints) in a few minutes on a 2-core CPU; its returns mean nothing.
+# checkpoints) in a few minutes on a 2-core CPU; its returns mean nothing. "distill" (the
+# default with --teacher) is a student's: within about an hour on 2 cores (choices: 16 envs,
+# one behaviour-cloning update of 64 samples per 16 agent steps, Adam at 3e-4 since the
+# targets are fixed labels, not bootstrapped values).
 PRESETS: dict[str, dict] = {
     "paper": {},
     "quick": {
         "image_size": 24, "horizon": 50, "chunk_steps": 250, "eval_every": 500, "eval_episodes": 2,
         "agent": {"num_train_steps": 1000, "num_seed_frames": 500, "batch_size": 32, "replay_capacity": 20_000,
                   "hidden_dim": 256},
+    },
+    "distill": {
+        "num_envs": 16, "chunk_steps": 125, "eval_every": 10_000,
+        "agent": {"num_train_steps": 100_000, "num_seed_frames": 4000, "batch_size": 64, "update_every_steps": 16,
+                  "lr": 3e-4},
     },
 }
 _DEFAULT = TrainConfig()
@@ -174,7 +188,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "train_dr=none) or TrainConfig field (chunk_steps=100), parsed by the field's type; "
                         "repeatable (default: none)")
     p.add_argument("--preset", choices=tuple(PRESETS),
-                   help="paper: the paper's settings; quick: " + _describe_preset("quick") + " (default: paper)")
+                   help="paper: the paper's settings; quick: " + _describe_preset("quick") + "; distill: a student's: "
+                        + _describe_preset("distill") + " (default: paper, or distill with --teacher)")
+    p.add_argument("--teacher", type=pathlib.Path, metavar="RUN_DIR",
+                   help="distil this run folder's trained policy (a state agent's, e.g. experiments/results/door/state)"
+                        " into the pixel agent: DAgger, the teacher labelling every state the student visits, "
+                        "instead of RL; distill.* keys of --set tune it ("
+                        + ", ".join(f"distill.{k}" for k in DISTILL_TYPES) + ") (default: off)")
+    p.add_argument("--teacher-seed", type=_non_negative_int,
+                   help="the teacher run's seed whose policy.npz teaches (default: its best final evaluation)")
     return p
 
 
@@ -248,7 +270,7 @@ def resolve_config(args, base: dict | None = None) -> TrainConfig:
     """The TrainConfig of parsed `args`: base (a saved config) or preset, --config, flags, --set."""
     layers = []  # (where, {"train": fields, "agent": fields}), later ones winning
     if base is None:
-        preset = dict(PRESETS[args.preset or "paper"])
+        preset = dict(PRESETS[_preset_name(args)])
         layers.append(("--preset", {"agent": preset.pop("agent", {}), "train": preset}))
     else:
         layers.append(("saved config", _split_fields(base, "saved config")))
@@ -281,12 +303,42 @@ def resolve_config(args, base: dict | None = None) -> TrainConfig:
     return cfg
 
 
+def _preset_name(args) -> str:
+    return args.preset or ("distill" if args.teacher is not None else "paper")
+
+
+def _distill_config(args) -> DistillConfig:
+    try:
+        return distill_from_dict(parse_set(args.set)["distill"])
+    except ConfigError as e:
+        raise UsageError(f"--set: {e}") from None
+
+
+def _teacher(path: pathlib.Path, seed: int | None, where: str):
+    """(Teacher, its record) of a teacher run folder; UsageError naming `where` when it cannot teach."""
+    from vtjax.policy import load_teacher  # builds the teacher's trainer: only for a student
+
+    try:
+        return load_teacher(path, seed)
+    except (CheckpointError, ConfigError) as e:
+        raise UsageError(f"{where} {path}: cannot use it as a teacher: {e}") from None
+
+
+def _distill_builders(cfg: TrainConfig, teacher, dcfg: DistillConfig) -> loop.Builders:
+    from vtjax.distill import check_teacher, make_distill
+
+    check_teacher(cfg, teacher[0])  # a teacher of another task or sensors: refused before anything is built
+    return loop.Builders(make_train=lambda c: make_distill(c, teacher[0], dcfg))
+
+
 # ---------------------------------------------------------------------- main
 
-def _default_out(cfg: TrainConfig) -> pathlib.Path:
+def _default_out(cfg: TrainConfig, distilled: bool = False) -> pathlib.Path:
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     dr = cfg.agent.train_dr
     tag = f"-dr_{dr or 'none'}" if dr != VARIANTS[cfg.agent.variant].train_dr else ""
+    if distilled:
+        tag += "-distill"
     return pathlib.Path("runs") / f"{cfg.task}-{cfg.agent.variant}{tag}-{stamp}"
 
 
@@ -297,6 +349,22 @@ def _prepare_resume(args, out: pathlib.Path):
     cfg = resolve_config(args, base=record["config"])
     seeds = check_resume(out, record, cfg, args.seeds)
     return cfg, seeds, record
+
+
+def _resumed_teacher(saved: dict, out: pathlib.Path):
+    """The teacher and DistillConfig of a student run being resumed, as its config.json names them."""
+    where = f"--resume {out}: config.json's \"distill\""
+    try:
+        saved_teacher = saved["teacher"]
+        dcfg = distill_from_dict(saved["config"])
+        teacher = _teacher(pathlib.Path(saved_teacher["run"]), saved_teacher["seed"], f"{where} teacher")
+    except (KeyError, TypeError) as e:
+        raise UsageError(f"{where} is incomplete: {type(e).__name__}: {e}") from None
+    except ConfigError as e:
+        raise UsageError(f"{where}: {e}") from None
+    if teacher[1]["policy_sha256"] != saved_teacher.get("policy_sha256"):
+        raise UsageError(f"{where} teacher {saved_teacher['run']}: its policy.npz changed since the run started")
+    return teacher, dcfg
 
 
 def _resume_command(out: pathlib.Path) -> str:
@@ -311,19 +379,39 @@ def _run(argv, stop: StopFlag | None = None, builders: loop.Builders = loop.Buil
     except SystemExit as e:  # --help
         return int(e.code or 0)
 
+    if args.teacher_seed is not None and args.teacher is None:
+        raise UsageError("--teacher-seed picks a seed of --teacher RUN_DIR, which is missing")
+    teacher, dcfg, extra = None, None, None
     if args.resume is not None:
         if args.resume is not True and args.out is not None and pathlib.Path(args.resume) != args.out:
             raise UsageError(f"--resume {args.resume} and --out {args.out} name different folders")
         if args.resume is True and args.out is None:
             raise UsageError("--resume needs the run folder: --resume RUN_DIR (or --out RUN_DIR --resume)")
+        if args.teacher is not None or parse_set(args.set)["distill"]:
+            raise UsageError("--resume continues with the run's own teacher and distill settings; drop --teacher "
+                             "and --set distill.*")
         out = args.out if args.resume is True else pathlib.Path(args.resume)
         cfg, seeds, record = _prepare_resume(args, out)
+        if "distill" in record:
+            teacher, dcfg = _resumed_teacher(record["distill"], out)
     else:
         cfg = resolve_config(args)
         seeds = args.seeds if args.seeds is not None else (cfg.seed,)
         cfg = dataclasses.replace(cfg, seed=seeds[0])
-        out = args.out if args.out is not None else _default_out(cfg)
+        out = args.out if args.out is not None else _default_out(cfg, distilled=args.teacher is not None)
         record = None
+        if args.teacher is not None:
+            dcfg = _distill_config(args)
+            teacher = _teacher(args.teacher, args.teacher_seed, "--teacher")
+            extra = {"distill": {"teacher": teacher[1], "config": to_dict(dcfg)}}
+        elif parse_set(args.set)["distill"]:
+            raise UsageError("--set distill.* tunes a student's distillation, which needs --teacher RUN_DIR")
+    if teacher is not None:
+        builders = _distill_builders(cfg, teacher, dcfg)
+    else:
+        notice = loop.cpu_notice(cfg)
+        if notice:
+            print(f"{PROG}: {notice}", file=sys.stderr)
     saved = record or {}
 
     def given(name, default):  # the flag, else the saved run's value (0 counts), else the default
@@ -335,7 +423,8 @@ def _run(argv, stop: StopFlag | None = None, builders: loop.Builders = loop.Buil
                            seed_layout=given("seed_layout", "chunks"),
                            protocol_episodes=given("protocol_episodes", 0))
     try:
-        loop.run(cfg, out, seeds, opts, record=record, preset=args.preset or "paper", stop=stop, builders=builders)
+        loop.run(cfg, out, seeds, opts, record=record, preset=_preset_name(args), stop=stop, builders=builders,
+                 extra=extra)
     except RunFolderExists as e:
         raise UsageError(f"{e}; pass --resume to continue it, or another --out") from None
     return EXIT_OK

@@ -15,10 +15,11 @@ import pathlib
 import sys
 from collections.abc import Callable
 
-from vtjax.config import AgentConfig, ConfigError, TrainConfig, coerce, field_types
+from vtjax.config import AgentConfig, ConfigError, DistillConfig, TrainConfig, coerce, field_types
 
 TRAIN_TYPES = field_types(TrainConfig)
 AGENT_TYPES = field_types(AgentConfig)
+DISTILL_TYPES = field_types(DistillConfig)  # --set distill.<field>: a student's DAgger settings
 TRAIN_SETTABLE = tuple(k for k in TRAIN_TYPES if k != "agent")  # --set names of train fields
 
 
@@ -66,8 +67,9 @@ def count(minimum: int):
 
 
 def parse_set(items: list[str]) -> dict:
-    """--set KEY=VALUE items as {"train": {...}, "agent": {...}}, each value typed by its field."""
-    train, agent = {}, {}
+    """--set KEY=VALUE items as {"train": {...}, "agent": {...}, "distill": {...}}, each value typed
+    by its field; distillation fields are named distill.<field>."""
+    train, agent, distill = {}, {}, {}
     for item in items:
         key, sep, value = item.partition("=")
         key = key.strip()
@@ -76,19 +78,26 @@ def parse_set(items: list[str]) -> dict:
         name = key[len("agent."):] if key.startswith("agent.") else key
         if name == "variant":
             raise UsageError("--set variant=...: pick a variant with --agent (it sets all the variant's fields)")
-        if name in AGENT_TYPES:
+        if key.startswith("distill."):
+            name = key[len("distill."):]
+            if name not in DISTILL_TYPES:
+                raise UsageError(f"--set {item!r}: unknown key {key!r}; valid distill keys: "
+                                 f"{', '.join('distill.' + f for f in DISTILL_TYPES)}")
+            types_, target = DISTILL_TYPES, distill
+        elif name in AGENT_TYPES:
             types_, target = AGENT_TYPES, agent
         elif name in TRAIN_SETTABLE and not key.startswith("agent."):
             types_, target = TRAIN_TYPES, train
         else:
             raise UsageError(f"--set {item!r}: unknown key {key!r}; valid keys: agent fields "
                              f"{', '.join(f for f in AGENT_TYPES if f != 'variant')}; train fields "
-                             f"{', '.join(TRAIN_SETTABLE)}")
+                             f"{', '.join(TRAIN_SETTABLE)}; distill fields "
+                             f"{', '.join('distill.' + f for f in DISTILL_TYPES)}")
         try:
             target[name] = coerce(value.strip(), types_[name], f"--set {key}")
         except ValueError as e:
             raise UsageError(str(e)) from None
-    return {"train": train, "agent": agent}
+    return {"train": train, "agent": agent, "distill": distill}
 
 
 def write_atomic(path: pathlib.Path, text: str) -> None:

@@ -151,6 +151,23 @@ class TrainConfig:
         return self.agent.num_train_steps
 
 
+@dataclasses.dataclass(frozen=True)
+class DistillConfig:
+    """How a pixel student learns from a state teacher (vtjax.distill): DAgger, behaviour cloning.
+
+    The student's own TrainConfig is a pixel run's (its agent's batch_size, lr and
+    update_every_steps set the cloning updates; num_seed_frames the steps before the first).
+    """
+
+    # The probability that an env executes the teacher's action rather than the student's, per
+    # env and step: linear(init, final, duration) over agent steps, DAgger's beta (choice: a
+    # linear handover from the teacher's states to the student's own).
+    handover: tuple[float, float, int] = (1.0, 0.0, 48_000)
+    # Gaussian noise on every executed action (choice): the teacher's final exploration std, so
+    # the replay holds states just off the teacher's path, labelled with the way back.
+    action_noise: float = 0.1
+
+
 # ---------------------------------------------------------------------- validation
 
 def _need(ok: bool, message: str) -> None:
@@ -181,9 +198,12 @@ def check_image_size(image_size) -> None:
           f"encoder's smallest input and the renderer's limit), got {image_size!r}")
 
 
-def validate(config: TrainConfig | AgentConfig, sensors=None) -> None:
+def validate(config: TrainConfig | AgentConfig | DistillConfig, sensors=None) -> None:
     """ConfigError naming the problem and the valid values when `config` cannot run: a
-    TrainConfig as a whole, or an AgentConfig on an env with these `sensors`."""
+    TrainConfig as a whole, an AgentConfig on an env with these `sensors`, or a DistillConfig."""
+    if isinstance(config, DistillConfig):
+        _validate_distill(config)
+        return
     if isinstance(config, AgentConfig):
         _validate_agent(config, tuple(sensors))
         return
@@ -243,6 +263,14 @@ def _validate_agent(config: AgentConfig, sensors: tuple) -> None:
     check(0.0 < config.critic_target_tau <= 1.0, f"critic_target_tau must be in (0, 1], got {config.critic_target_tau}")
 
 
+def _validate_distill(config: DistillConfig) -> None:
+    init, final, duration = config.handover
+    _need(all(math.isfinite(v) and 0 <= v <= 1 for v in (init, final)) and is_int(duration, 1, INT32_MAX),
+          f"distill.handover must be (init in [0, 1], final in [0, 1], duration >= 1 steps), got {config.handover}")
+    _need(math.isfinite(config.action_noise) and config.action_noise >= 0,
+          f"distill.action_noise must be a finite number >= 0, got {config.action_noise}")
+
+
 _POSITIVE_AGENT_INTS = ("feature_dim", "hidden_dim", "batch_size", "update_every_steps", "replay_capacity")
 
 
@@ -279,8 +307,8 @@ def _check_ranges(cfg: TrainConfig) -> None:
 
 # ---------------------------------------------------------------------- JSON form
 
-def to_dict(cfg: TrainConfig) -> dict:
-    """A TrainConfig as JSON-ready dict; the agent's fields under "agent"."""
+def to_dict(cfg: TrainConfig | DistillConfig) -> dict:
+    """A TrainConfig (or DistillConfig) as JSON-ready dict; the agent's fields under "agent"."""
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
@@ -393,6 +421,14 @@ def agent_from_dict(d: dict, base: AgentConfig | None = None) -> AgentConfig:
     return dataclasses.replace(base, **{k: coerce(v, types_[k], f"agent.{k}") for k, v in d.items()})
 
 
+def distill_from_dict(d: dict) -> DistillConfig:
+    """A DistillConfig from a dict of its fields (missing ones default), validated."""
+    types_ = _field_types_of(d, DistillConfig, "distill")
+    config = DistillConfig(**{k: coerce(v, types_[k], f"distill.{k}") for k, v in d.items()})
+    validate(config)
+    return config
+
+
 def from_dict(d: dict) -> TrainConfig:
     """A TrainConfig from a dict of its fields (as `to_dict` writes); missing ones default."""
     types_ = _field_types_of(d, TrainConfig, "train")
@@ -404,5 +440,5 @@ def from_dict(d: dict) -> TrainConfig:
 
 __all__ = ["COMPUTE_DTYPES", "DEFAULT_SENSORS", "DR_MODES", "FUSIONS", "IMAGE_SENSORS", "INT32_MAX", "MAX_IMAGE_SIZE",
            "MIN_IMAGE_SIZE", "OBSERVATIONS", "SENSORS", "TASKS", "TRAIN_DR", "VARIANTS", "VECTOR_SENSORS",
-           "AgentConfig", "ConfigError", "TrainConfig", "agent_from_dict", "check_image_size", "check_sensors",
+           "AgentConfig", "ConfigError", "DistillConfig", "TrainConfig", "agent_from_dict", "distill_from_dict", "check_image_size", "check_sensors",
            "check_task", "check_variant", "coerce", "field_types", "from_dict", "make_config", "to_dict", "validate"]

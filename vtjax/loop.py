@@ -21,6 +21,7 @@ from __future__ import annotations
 import collections
 import concurrent.futures
 import math
+import os
 import pathlib
 import shutil
 import sys
@@ -90,6 +91,34 @@ def format_s(seconds: float) -> str:
     h, rem = divmod(seconds, 3600)
     m, s = divmod(rem, 60)
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+# Seconds of one DrQ-v2 update of the multipath agent (batch 256, 84 px, two encoders) on 2 CPU
+# cores (BENCHMARKS.md, the agent update rows); `cpu_notice` scales it to a run's batch, images and cores.
+CPU_UPDATE_S = 2.2
+
+
+def _long(seconds: float) -> str:
+    """A long duration in the unit a person plans with."""
+    if seconds >= 2 * 86400:
+        return f"{seconds / 86400:.1f} days"
+    return f"{seconds / 3600:.1f} hours" if seconds >= 3600 else f"{seconds / 60:.0f} minutes"
+
+
+def cpu_notice(cfg: TrainConfig, backend: str | None = None) -> str | None:
+    """On a CPU, for a pixel agent trained by RL: how long its updates alone are expected to take
+    there, and the GPU-less way to a pixel policy (distillation); None elsewhere."""
+    if (backend or jax.default_backend()) != "cpu" or cfg.agent.observation != "pixels":
+        return None
+    a = cfg.agent
+    encoders = 1 if a.fusion == "singlepath" else sum(s in cfg.sensors for s in ("camera", "tactile"))
+    per_update = (CPU_UPDATE_S * a.batch_size / 256 * (cfg.image_size / 84) ** 2 * encoders / 2
+                  * 2 / max(1, os.cpu_count() or 1))
+    updates = max(0, cfg.steps - a.num_seed_frames) // a.update_every_steps
+    return (f"a pixel agent learns slowly on a CPU: {updates:,} updates at about {per_update:.2f} s each on "
+            f"{os.cpu_count()} cores make about {_long(updates * per_update)} of updates alone. Without a GPU, "
+            f"distil a state teacher instead (about an hour on 2 cores): run.py --task {cfg.task} --agent "
+            f"{a.variant} --teacher experiments/results/{cfg.task}/state")
 
 
 PROTOCOL_KEY = 10**9  # a seed's protocol episodes: fold_in(key(seed), PROTOCOL_KEY)
@@ -457,7 +486,8 @@ def _write_summary(out: pathlib.Path, finals: dict) -> None:
 
 
 def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None = None, record: dict | None = None,
-        preset: str | None = None, stop: StopFlag | None = None, builders: Builders = Builders()) -> dict:
+        preset: str | None = None, stop: StopFlag | None = None, builders: Builders = Builders(),
+        extra: dict | None = None) -> dict:
     """Trains `seeds` (default: cfg.seed alone) of `cfg` in the run folder `out`; returns
     {seed: final evaluation (its eval.json)} and writes the folder's eval.json summary.
 
@@ -469,7 +499,8 @@ def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None
     and a train state that cannot fit the device UsageError, before anything is written; no
     run-folder file is written until the first seed's state is ready. A signal (`stop`) raises
     Stopped after saving. `builders` makes the trainer and the multi-seed program (default:
-    `vtjax.train`'s).
+    `vtjax.train`'s). `extra`: more fields of a new run's config.json (a student's "distill"
+    record: its teacher and DAgger settings).
     """
     if record is None:
         check_new_folder(out)
@@ -494,7 +525,7 @@ def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None
             return
         out.mkdir(parents=True, exist_ok=True)
         if record is None:
-            rec = new_record(cfg, seeds, opts, preset, tb)
+            rec = {**new_record(cfg, seeds, opts, preset, tb), **(extra or {})}
         else:
             rec = {**record, **options_record(opts)}
             rec["config"].setdefault("agent", {})["num_train_steps"] = cfg.steps
@@ -535,6 +566,6 @@ def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None
 
 
 __all__ = ["Builders", "Metrics", "NonFinite", "RunFolderExists", "RunOptions", "StopFlag", "Stopped",
-           "available_memory", "check_memory", "check_new_folder", "check_resume", "compile_all", "eta",
+           "available_memory", "check_memory", "check_new_folder", "check_resume", "compile_all", "cpu_notice", "eta",
            "evaluate_protocols", "evaluation_record", "format_s", "log", "nbytes", "read_resume_record", "run",
            "train_run", "write_videos"]

@@ -190,18 +190,7 @@ def _make_train(cfg: TrainConfig) -> Trainer:
         frames = frame_stack.push(ts.frames, frame, env_state.done)
         step = ts.step + n
         due = (step >= agent_cfg.num_seed_frames) & ((ts.iteration + 1) % update_period == 0)
-        m = env_state.metrics
-        out = {
-            "episodes_done": jnp.sum(env_state.done.astype(jnp.float32)),
-            "episode_return_sum": jnp.sum(jnp.where(env_state.done, m["episode_return"], 0.0)),
-            "episode_success_sum": jnp.sum(jnp.where(env_state.done, m["episode_success"], 0.0)),
-            "episode_contacts_sum": jnp.sum(jnp.where(env_state.done, m["episode_contacts"], 0.0)),
-            "reward_mean": jnp.mean(env_state.reward),
-            "contact_mean": jnp.mean(env_state.info["contact"].astype(jnp.float32)),
-            # Non-finite values among the float observations and rewards (the NaN guard's input).
-            "nonfinite_obs": sum(jnp.sum(~jnp.isfinite(v)) for v in jax.tree.leaves((frame, env_state.reward))
-                                 if jnp.issubdtype(v.dtype, jnp.floating)).astype(jnp.float32),
-        }
+        out = step_metrics(env_state, frame)
         ts = ts.replace(buffer=buffer, env_state=env_state, frames=frames, key=key, step=step,
                         iteration=ts.iteration + 1)
         return ts, k_upd, due, out
@@ -225,21 +214,7 @@ def _make_train(cfg: TrainConfig) -> Trainer:
     metric_shapes = _round_shapes()
     iters = cfg.chunk_steps
 
-    def summarize(out: dict) -> dict:
-        """The chunk's summary from its iterations' records (leading axis: iterations)."""
-        updated = jnp.sum(out["updated"])
-        summary = {"updates": updated * updates_per_iter}
-        for k, v in out.items():
-            if k.startswith("update/"):
-                summary[k[len("update/"):]] = jnp.sum(v * out["updated"]) / jnp.maximum(updated, 1.0)
-        episodes = jnp.sum(out["episodes_done"])
-        summary["train_episodes"] = episodes
-        for name in ("return", "success", "contacts"):
-            summary[f"train_episode_{name}"] = jnp.sum(out[f"episode_{name}_sum"]) / jnp.maximum(episodes, 1.0)
-        summary["train_reward_mean"] = jnp.mean(out["reward_mean"])
-        summary["train_contact_rate"] = jnp.mean(out["contact_mean"])
-        summary["nonfinite_obs"] = jnp.sum(out["nonfinite_obs"])
-        return summary
+    summarize = functools.partial(summarize_chunk, updates_per_iter=updates_per_iter)
 
     def train_chunk(ts: TrainState) -> tuple[TrainState, dict]:
         ts, out = jax.lax.scan(iteration, ts, None, length=iters)
@@ -248,6 +223,42 @@ def _make_train(cfg: TrainConfig) -> Trainer:
     parts = LoopParts(collect=collect, update_round=update_round, skipped_round=skipped_round, summarize=summarize)
     return Trainer(config=cfg, env=env, init=jax.jit(init), train_chunk=jax.jit(train_chunk, donate_argnums=0),
                    evaluate=evaluation(cfg), iterations_per_chunk=iters, eval_env=eval_env(cfg), parts=parts)
+
+
+def step_metrics(env_state, frame: dict) -> dict:
+    """One collection step's metrics over its N envs: finished episodes' sums, rewards, contacts,
+    and the non-finite values among `frame`'s float observations and the rewards (the NaN
+    guard's input)."""
+    done, m = env_state.done, env_state.metrics
+    return {
+        "episodes_done": jnp.sum(done.astype(jnp.float32)),
+        "episode_return_sum": jnp.sum(jnp.where(done, m["episode_return"], 0.0)),
+        "episode_success_sum": jnp.sum(jnp.where(done, m["episode_success"], 0.0)),
+        "episode_contacts_sum": jnp.sum(jnp.where(done, m["episode_contacts"], 0.0)),
+        "reward_mean": jnp.mean(env_state.reward),
+        "contact_mean": jnp.mean(env_state.info["contact"].astype(jnp.float32)),
+        "nonfinite_obs": sum(jnp.sum(~jnp.isfinite(v)) for v in jax.tree.leaves((frame, env_state.reward))
+                             if jnp.issubdtype(v.dtype, jnp.floating)).astype(jnp.float32),
+    }
+
+
+def summarize_chunk(out: dict, updates_per_iter: int) -> dict:
+    """A chunk's summary from its iterations' records (leading axis: iterations; `round_record`
+    of `step_metrics`): updates run, the update rounds' mean metrics, the finished training
+    episodes' means, rewards, contact rate and non-finite count."""
+    updated = jnp.sum(out["updated"])
+    summary = {"updates": updated * updates_per_iter}
+    for k, v in out.items():
+        if k.startswith("update/"):
+            summary[k[len("update/"):]] = jnp.sum(v * out["updated"]) / jnp.maximum(updated, 1.0)
+    episodes = jnp.sum(out["episodes_done"])
+    summary["train_episodes"] = episodes
+    for name in ("return", "success", "contacts"):
+        summary[f"train_episode_{name}"] = jnp.sum(out[f"episode_{name}_sum"]) / jnp.maximum(episodes, 1.0)
+    summary["train_reward_mean"] = jnp.mean(out["reward_mean"])
+    summary["train_contact_rate"] = jnp.mean(out["contact_mean"])
+    summary["nonfinite_obs"] = jnp.sum(out["nonfinite_obs"])
+    return summary
 
 
 def round_record(out: dict, due: jax.Array, upd: dict) -> dict:

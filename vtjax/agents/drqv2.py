@@ -3,13 +3,15 @@
     state = drqv2.init(key, config, obs_spec, action_size)
     action = drqv2.act(state, obs, step, key, eval_mode=False)       # obs: stacked, batched
     state, metrics = drqv2.update(state, batch, key, step)           # batch: replay.sample(...)
+    state, metrics = drqv2.update_bc(state, batch, key)              # batch["action"]: labels
 
 One update is DrQ-v2's: augment obs and next_obs with independent random shifts, encode;
 update encoder + critic on the critic loss (target r_n + discount^n * min(Q1', Q2') at a next
 action from the actor with clipped noise, next features without gradient); update the actor on
 the detached features against the updated critic; then move the target critic by tau toward
 the critic. The encoder learns through the critic loss only; there is no target encoder.
-DrTD3 is the same update with the `drtd3` config (n = 1, fixed std).
+DrTD3 is the same update with the `drtd3` config (n = 1, fixed std). `update_bc` is behaviour
+cloning instead (vtjax.distill): encoder and actor fitted to labelled actions, critic untouched.
 
 `config` and `action_size` are static fields of the state, so ``jax.jit(act)`` and
 ``jax.jit(update)`` need no static arguments; `step` and `eval_mode` may be traced.
@@ -215,3 +217,27 @@ def update(state: AgentState, batch: dict, key: jax.Array, step) -> tuple[AgentS
     if "contact" in batch["obs"]:
         metrics["batch_contact"] = jnp.mean(batch["obs"]["contact"].astype(jnp.float32))
     return state, metrics
+
+
+def update_bc(state: AgentState, batch: dict, key: jax.Array) -> tuple[AgentState, dict]:
+    """One behaviour-cloning step on `batch["obs"]` (augmented here, like `update`) and its
+    labels `batch["action"]`: encoder and actor together by Adam on the mean squared error of
+    the actor's mean action; the critic and its target are left as they are."""
+    config = state.config
+    encoder, actor, _ = _networks(config, state.action_size)
+    obs = augment(key, batch["obs"], config)
+    labels = batch["action"]
+
+    def loss_fn(trained):
+        mu = actor.apply(trained["actor"], encoder.apply(trained["encoder"], obs))
+        return jnp.mean((mu - labels) ** 2), mu
+
+    trained = {"encoder": state.params["encoder"], "actor": state.params["actor"]}
+    (loss, mu), grads = jax.value_and_grad(loss_fn, has_aux=True)(trained)
+    adam = _adam(config)
+    params, opt_state = dict(state.params), dict(state.opt_state)
+    for name in trained:
+        updates, opt_state[name] = adam.update(grads[name], state.opt_state[name], trained[name])
+        params[name] = optax.apply_updates(trained[name], updates)
+    metrics = {"bc_loss": loss, "bc_abs_error": jnp.mean(jnp.abs(mu - labels))}
+    return state.replace(params=params, opt_state=opt_state), metrics

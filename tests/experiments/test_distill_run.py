@@ -1,0 +1,132 @@
+"""run.py --teacher end to end at tiny sizes: a distilled student's run folder is a pixel run's
+(evaluate.py and load_agent read it unchanged), it resumes with its own teacher, and every bad
+teacher is one message, exit 2, nothing written. On a CPU a pixel RL run says how long it
+will take and names distillation."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+from .conftest import EVAL_TINY, ROOT, TINY, assert_usage_error, call, load_script
+from vtjax import config as config_lib
+from vtjax import policy
+from vtjax.agents import drqv2
+
+run = load_script("run")
+evaluate = load_script("evaluate")
+TEACHER = ROOT / "experiments" / "results" / "tactile_reach" / "state"
+STUDENT = [*TINY, "--num-envs", "2", "--teacher", str(TEACHER)]
+
+
+@pytest.fixture(scope="module")
+def student_run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("distill") / "student"
+    rc, _, err = call(run.main, [*STUDENT, "--out", folder])
+    assert rc == 0, err
+    return folder, err
+
+
+def test_a_students_config_is_a_pixel_runs_and_names_its_teacher(student_run):
+    folder, err = student_run
+    record = json.loads((folder / "config.json").read_text())
+    cfg = config_lib.from_dict(record["config"])
+    assert cfg.agent.variant == "mp_drqv2" and cfg.sensors == ("camera", "tactile", "proprio")
+    assert record["preset"] == "distill" and cfg.agent.lr == 3e-4 and cfg.num_envs == 2
+    teacher = record["distill"]["teacher"]
+    assert teacher["run"] == str(TEACHER) and teacher["seed"] in (0, 1, 2) and len(teacher["policy_sha256"]) == 64
+    assert teacher["config"]["agent"]["variant"] == "state_drqv2"
+    assert config_lib.distill_from_dict(record["distill"]["config"]) == config_lib.DistillConfig()
+    assert "learns slowly on a CPU" not in err
+
+
+def test_a_student_logs_its_cloning_and_handover(student_run):
+    folder, _ = student_run
+    rows = [json.loads(line) for line in (folder / "seed_0" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [40]
+    for key in ("bc_loss", "bc_abs_error", "teacher_share", "handover", "student_gap", "eval_return_mean"):
+        assert rows[-1][key] is not None and np.isfinite(rows[-1][key]), key
+    assert rows[-1]["updates"] > 0 and rows[-1]["teacher_share"] > 0.9  # beta ~ 1 over the first 40 steps
+
+
+def test_a_student_loads_and_evaluates_like_any_pixel_run(student_run, tmp_path):
+    folder, _ = student_run
+    loaded = policy.load_agent(folder)
+    template = jax.eval_shape(loaded.trainer.init, jax.random.key(0)).agent
+    saved, step = policy.load_policy(folder / "seed_0" / "policy.npz", template)
+    assert step == loaded.step == 40
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool(np.array_equal(a, b)), saved.params,
+                                     drqv2.policy_only(loaded.agent).params))
+    copy = tmp_path / "student"
+    shutil.copytree(folder, copy)
+    rc, out, err = call(evaluate.main, [copy, *EVAL_TINY])
+    assert rc == 0, err
+    assert json.loads((copy / "evaluation.json").read_text())["best_seed"] == 0
+
+
+def test_a_student_resumes_with_its_own_teacher(student_run, tmp_path):
+    folder, _ = student_run
+    copy = tmp_path / "student"
+    shutil.copytree(folder, copy)
+    rc, _, err = call(run.main, ["--resume", copy, "--steps", "80"])
+    assert rc == 0, err
+    rows = [json.loads(line) for line in (copy / "seed_0" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [40, 80] and rows[-1]["teacher_share"] > 0.9
+
+
+def test_a_resume_refuses_another_teacher_or_a_changed_one(student_run, tmp_path):
+    folder, _ = student_run
+    assert_usage_error(run.main, ["--resume", folder, "--teacher", TEACHER], "run.py", "the run's own teacher",
+                       folder=folder)
+    copy = tmp_path / "student"
+    shutil.copytree(folder, copy)
+    record = json.loads((copy / "config.json").read_text())
+    record["distill"]["teacher"]["policy_sha256"] = "0" * 64
+    (copy / "config.json").write_text(json.dumps(record))
+    assert_usage_error(run.main, ["--resume", copy, "--steps", "80"], "run.py", "policy.npz changed", folder=copy)
+
+
+def _damaged_teacher(tmp_path):
+    bad = tmp_path / "teacher"
+    shutil.copytree(TEACHER, bad)
+    for s in (0, 1, 2):
+        path = bad / f"seed_{s}" / "policy.npz"
+        data = bytearray(path.read_bytes())
+        data[len(data) // 2: len(data) // 2 + 64] = bytes(64)
+        path.write_bytes(bytes(data))
+    return bad
+
+
+@pytest.mark.parametrize("argv, fragments", [
+    (["--teacher", "{tmp}/nowhere"], ("--teacher", "cannot use it as a teacher", "nowhere")),
+    (["--teacher", "{damaged}"], ("cannot use it as a teacher", "policy.npz")),
+    (["--teacher", str(TEACHER), "--task", "door"], ("trained on task 'tactile_reach'", "'door'")),
+    (["--teacher", str(TEACHER), "--agent", "state_drqv2"], ("a student learns from images",)),
+    (["--teacher", str(TEACHER), "--teacher-seed", "7"], ("no seed 7",)),
+    (["--teacher-seed", "1"], ("--teacher-seed", "--teacher RUN_DIR")),
+    (["--set", "distill.action_noise=0.2"], ("--set distill.*", "--teacher")),
+    (["--teacher", str(TEACHER), "--set", "distill.handover=2,0,10"], ("distill.handover",)),
+    (["--teacher", str(TEACHER), "--set", "distill.beta=1"], ("unknown key 'distill.beta'", "distill.handover")),
+])
+def test_a_bad_teacher_is_one_message_and_exit_2(argv, fragments, tmp_path):
+    argv = [a.format(tmp=tmp_path, damaged=_damaged_teacher(tmp_path) if "{damaged}" in a else "") for a in argv]
+    out = tmp_path / "out"
+    assert_usage_error(run.main, [*TINY, "--num-envs", "2", *argv, "--out", out], "run.py", *fragments)
+    assert not out.exists()
+
+
+def test_a_pixel_rl_run_on_a_cpu_says_how_long_and_names_distillation(tmp_path):
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    (taken / "file").write_text("x")
+    rc, _, err = call(run.main, ["--out", taken])  # the paper's run; refused after the notice
+    assert rc == 2
+    notice = next(line for line in err.splitlines() if "learns slowly on a CPU" in line)
+    assert "248,000 updates" in notice and "days" in notice
+    assert "--teacher experiments/results/tactile_reach/state" in notice
+    rc, _, err = call(run.main, ["--agent", "state_drqv2", "--out", taken])
+    assert rc == 2 and "learns slowly" not in err
