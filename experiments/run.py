@@ -61,9 +61,9 @@ EXIT_OK, EXIT_USAGE, EXIT_NONFINITE = 0, 2, 3
 # Presets: TrainConfig fields and agent fields over the variant's. "paper" is the defaults
 # (SPEC sections 4-5). "quick" runs the whole pipeline (seed frames, updates, evaluations,
 # checkpoints) in a few minutes on a 2-core CPU; its returns mean nothing. "distill" (the
-# default with --teacher) is a student's: within about an hour on 2 cores (choices: 16 envs,
-# one behaviour-cloning update of 64 samples per 16 agent steps, Adam at 3e-4 since the
-# targets are fixed labels, not bootstrapped values).
+# default with --teacher) is a student's: well within an hour on 2 cores (choices: 16 envs, one
+# behaviour-cloning update of 64 samples per 32 agent steps, so updates and rendering share the
+# time; Adam at 3e-4, since the targets are fixed labels, not bootstrapped values).
 PRESETS: dict[str, dict] = {
     "paper": {},
     "quick": {
@@ -72,8 +72,8 @@ PRESETS: dict[str, dict] = {
                   "hidden_dim": 256},
     },
     "distill": {
-        "num_envs": 16, "chunk_steps": 125, "eval_every": 10_000,
-        "agent": {"num_train_steps": 100_000, "num_seed_frames": 4000, "batch_size": 64, "update_every_steps": 16,
+        "num_envs": 16, "chunk_steps": 125, "eval_every": 20_000,
+        "agent": {"num_train_steps": 100_000, "num_seed_frames": 4000, "batch_size": 64, "update_every_steps": 32,
                   "lr": 3e-4},
     },
 }

@@ -162,7 +162,7 @@ class DistillConfig:
     # The probability that an env executes the teacher's action rather than the student's, per
     # env and step: linear(init, final, duration) over agent steps, DAgger's beta (choice: a
     # linear handover from the teacher's states to the student's own).
-    handover: tuple[float, float, int] = (1.0, 0.0, 48_000)
+    handover: tuple[float, float, int] = (1.0, 0.0, 50_000)
     # Gaussian noise on every executed action (choice): the teacher's final exploration std, so
     # the replay holds states just off the teacher's path, labelled with the way back.
     action_noise: float = 0.1
