@@ -6,6 +6,7 @@
     python experiments/benchmark.py --only env,robosuite --tasks tactile_lift --batch 1,16,128
     python experiments/benchmark.py --only rounds --batch 128 --rounds 5 --seconds 5
     python experiments/benchmark.py --only agent --agent-batch 256,1024,4096
+    python experiments/benchmark.py --only distill --distill-batch 64,256 --train-envs 16
     python experiments/benchmark.py --quick --no-write   # every section, small sizes, minutes
     python experiments/benchmark.py --no-write           # print only
 
@@ -22,6 +23,9 @@ Sections:
     shapes on the CPU (`experiments/torch_drqv2.py`; skipped with a message without torch).
 * ``train``: `vtjax.train.make_train` env steps/s and updates/s over whole compiled chunks,
     the compile time of ``train_chunk``, and replay bytes per transition.
+* ``distill`` (only on request): a student's behaviour-cloning update (`drqv2.update_bc`, encoder
+    and actor) beside the RL update of the same variant and batch (``--distill-batch``), and
+    `vtjax.distill.make_distill`'s compiled chunk in env steps/s with Door's state teacher.
 * ``robosuite`` (only on request: ``--robosuite`` or ``--only robosuite``): robosuite Lift and
     Door control steps/s with one camera (robosuite's renderer defaults, and tuned: shadows,
     reflections, anti-aliasing off) and with no camera, in its own virtual environment
@@ -100,6 +104,8 @@ def parse_args(argv=None):
                    help="DrQ-v2 updates per compiled call, a lax.scan (default: 5; --quick: 1)")
     p.add_argument("--torch-threads", type=int, default=None,
                    help="torch.set_num_threads for the PyTorch baseline (default: torch's own default)")
+    p.add_argument("--distill-batch", default=None,
+                   help="update batch sizes of the distill section (default: 64,256; --quick: 8)")
     p.add_argument("--train-envs", default=None, help="num_envs of the train section (default: 2,16; --quick: 2)")
     p.add_argument("--train-batch", type=int, default=None, help="update batch of the train section (default 256)")
     p.add_argument("--train-chunk", type=int, default=None, help="iterations per train chunk (default 10; --quick 4)")
@@ -141,6 +147,7 @@ def parse_args(argv=None):
     args.batches = _int_list(p, "--batch", args.batch or ("4" if q else "1,16,128"))
     args.agent_batches = _int_list(p, "--agent-batch", args.agent_batch or ("32" if q else "256"))
     args.train_envs = _int_list(p, "--train-envs", args.train_envs or ("2" if q else "2,16"))
+    args.distill_batches = _int_list(p, "--distill-batch", args.distill_batch or ("8" if q else "64,256"))
     args.agent_configs = [c for c in args.agent_configs.split(",") if c]
     bad = [c for c in args.agent_configs if c not in AGENT_CONFIGS]
     if bad or not args.agent_configs:

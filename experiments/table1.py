@@ -15,6 +15,9 @@ Each row has a "vtjax" line and a "paper" line. A cell without a run or an evalu
 Same / DR rows from the protocol.json of its best seed, and says so. When several runs fit one
 cell, the one with the most training steps (then seeds, then the newest) is used.
 
+Distilled students (run.py --teacher) are not the paper's RL: Table I skips them, and
+--students tables them alone, in the same layout (default output ROOT/table1_students).
+
 --run launches, for each requested cell without a run, `run.py --task T --agent V --sensors S
 [--dr D] --out ROOT/T/<column>` (with --steps, --seeds and the arguments after `--`), and then
 `evaluate.py --protocol all` for each requested cell whose run has no evaluation.json yet.
@@ -64,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--columns", type=_choices(tuple(COLUMN_BY_KEY), "column"), default=tuple(COLUMN_BY_KEY),
                    help="comma list of Table I columns for the table and --run: "
                         + ", ".join(f"{c.key} ({c.label})" for c in COLUMNS) + " (default: all)")
+    p.add_argument("--students", action="store_true",
+                   help="table the distilled students (run.py --teacher) instead of the RL runs (default: RL runs)")
     p.add_argument("--run", action="store_true",
                    help="train the requested cells that have no run, and evaluate those without evaluation.json "
                         "(default: collect only)")
@@ -113,8 +118,9 @@ def _protocol_source(run: Run, evaluation: dict) -> str:
     return f"the {PROTOCOL_FILE} of the best seed ({best}, highest last evaluation{among})"
 
 
-def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
-    """({(task, row, column): cell dict}, notes, {(task, column): chosen Run})."""
+def collect(root: pathlib.Path, tasks, columns, students: bool = False) -> tuple[dict, list[str], dict]:
+    """({(task, row, column): cell dict}, notes, {(task, column): chosen Run}) of the RL runs, or
+    of the distilled students with `students`."""
     chosen: dict = {}
     notes: list[str] = []
     others: dict = {}
@@ -123,6 +129,10 @@ def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
             notes.append(f"{run.path}: unknown task {run.task!r}; skipped")
             continue
         if run.task not in tasks:
+            continue
+        if run.distilled != students:
+            if run.distilled:
+                notes.append(f"{run.path}: a student distilled from a teacher, not RL; tabled by --students")
             continue
         col = run.column
         if col is None:
@@ -170,6 +180,10 @@ def collect(root: pathlib.Path, tasks, columns) -> tuple[dict, list[str], dict]:
             else:
                 notes.append(f"{where}: {run.path}, {n_seeds} seed(s) at step {'/'.join(map(str, steps))} "
                              f"(paper: 5 seeds at 500000), best seed {evaluation.get('best_seed')}")
+            if run.distilled:
+                teacher = run.config["distill"].get("teacher") or {}
+                notes.append(f"{where}: distilled from {teacher.get('run')} (seed {teacher.get('seed')}, step "
+                             f"{teacher.get('step')}); the paper line is its pixel RL")
             missing = [PROTOCOL_LABELS[p] for p in ROWS[1:] if p not in (evaluation.get("protocols") or {})]
             if missing:
                 notes.append(f"{where}: not evaluated under {', '.join(missing)}: python experiments/evaluate.py "
@@ -200,8 +214,13 @@ def table_rows(cells: dict, tasks, columns) -> list[list[str]]:
     return rows
 
 
-def markdown(rows: list[list[str]], notes: list[str], missing: list[str]) -> str:
-    lines = ["# Table I: evaluation return, mean ± std", "",
+STUDENTS_NOTE = ("These are students distilled from state teachers (run.py --teacher: DAgger, behaviour "
+                 "cloning), not the paper's reinforcement learning; the paper rows are its pixel RL, for scale.")
+
+
+def markdown(rows: list[list[str]], notes: list[str], missing: list[str], students: bool = False) -> str:
+    title = "Distilled students in Table I's layout" if students else "Table I"
+    lines = [f"# {title}: evaluation return, mean ± std", "", *([STUDENTS_NOTE, ""] if students else []),
              "vtjax rows come from evaluation.json of each run (experiments/evaluate.py); paper rows are the "
              "paper's Table I. Training: all seeds x 5 episodes (mean ± std over every episode) after the run's "
              "steps (the paper's: 5 seeds, 500,000 steps); Same / DR Dynamics / DR Visual: the best seed x 10 "
@@ -247,15 +266,18 @@ def _csv_text(rows, fieldnames=None) -> str:
     return buf.getvalue()
 
 
-def missing_cells(cells: dict, chosen: dict, tasks, columns) -> list[str]:
+def missing_cells(cells: dict, chosen: dict, tasks, columns, students: bool = False) -> list[str]:
     """A note per cell of the table that has no vtjax number, saying why."""
     out = []
     for task in tasks:
         for c in columns:
             label = f"{TASK_LABELS[task]} / {COLUMN_BY_KEY[c].label}"
             if (task, c) not in chosen:
-                out.append(f"{label}: no run; train it with `{shlex.join(_run_command(task, c, None, None, []))}` "
-                           "or table1.py --run")
+                command = _run_command(task, c, None, None, [])
+                if students:
+                    command += ["--teacher", f"experiments/results/{task}/state"]
+                out.append(f"{label}: no run; train it with `{shlex.join(command)}`"
+                           + ("" if students else " or table1.py --run"))
             elif (task, "training", c) not in cells:
                 out.append(f"{label}: run {chosen[task, c].path} has no evaluation")
             else:
@@ -334,11 +356,13 @@ def _run(argv) -> int:
         raise UsageError(f"unexpected arguments {extra}; run.py arguments (after --) need --run")
     if args.dry_run and not args.run:
         raise UsageError("--dry-run only applies with --run")
+    if args.students and args.run:
+        raise UsageError("--run trains RL cells; students come from run.py --teacher, so --students takes no --run")
     if args.videos < 0:
         raise UsageError(f"--videos must be >= 0, got {args.videos}")
     if not args.root.is_dir() and not args.run:
         raise UsageError(f"no folder {args.root} (pass --run to create runs there)")
-    out = args.out if args.out is not None else args.root / "table1"
+    out = args.out if args.out is not None else args.root / ("table1_students" if args.students else "table1")
     if not args.dry_run and args.out is not None and not out.parent.is_dir():
         raise UsageError(f"--out {out}: no folder {out.parent}")
     failures = 0
@@ -348,10 +372,10 @@ def _run(argv) -> int:
         if args.dry_run:
             return 0
     out.parent.mkdir(parents=True, exist_ok=True)
-    cells, notes, chosen = collect(args.root, args.tasks, args.columns)
+    cells, notes, chosen = collect(args.root, args.tasks, args.columns, students=args.students)
     rows = table_rows(cells, args.tasks, args.columns)
-    missing = missing_cells(cells, chosen, args.tasks, args.columns)
-    md = markdown(rows, notes, missing)
+    missing = missing_cells(cells, chosen, args.tasks, args.columns, args.students)
+    md = markdown(rows, notes, missing, args.students)
     write_atomic(out.with_name(out.name + ".md"), md)
     write_atomic(out.with_name(out.name + ".csv"), _csv_text(rows))
     long = long_rows(cells, args.tasks, args.columns)

@@ -103,6 +103,16 @@ def test_train_section_and_replay_bytes():
     assert "Train config: task tactile_reach" in text
 
 
+@pytest.mark.slow  # compiles both updates and a distillation chunk: ~3 min on 2 cores from a cold cache
+def test_distill_section_times_both_updates_and_the_loop():
+    rows, text = benchmark.benchmark(["--only", "distill", "--distill-batch", "4", "--train-envs", "2",
+                                      "--train-chunk", "2", *TINY])
+    (bc,), (rl,), (loop,) = _rows(rows, "distill bc"), _rows(rows, "distill rl"), _rows(rows, "distill loop")
+    assert bc["rate"] > 0 and rl["rate"] > 0 and "ms/update" in bc["note"] and bc["unit"] == "updates/s"
+    assert loop["rate"] > 0 and loop["unit"] == "env steps/s" and "teacher seed" in loop["note"]
+    assert "student update / RL update, batch 4" in text
+
+
 @pytest.mark.slow  # compiles TactileLift's physics and full env under two policies: ~6 min on 2 cores
 def test_physics_render_env_rows_are_carried_under_both_policies():
     rows, text = benchmark.benchmark(["--only", "physics,render,env", "--tasks", "tactile_lift", "--batch", "2", *TINY])
@@ -186,6 +196,9 @@ def test_ratios_and_memory_table():
     assert "vtjax env tactile_lift, batch 128: scripted / random actions 0.80x (480 vs 600" in text
     assert "door, batch 128: scripted" not in text  # no scripted door row to pair
     assert "multipath 84px DrQ-v2 update, batch 256: vtjax / torch 2.00x" in text
+    student = report.ratios([row("distill", "distill bc multipath 84px", 64, 4.0),
+                             row("distill", "distill rl multipath 84px", 64, 2.0)])
+    assert student == ["multipath 84px student update / RL update, batch 64: 2.00x (250 vs 500 ms per update)"]
     memory = report.memory_table(rows)
     assert "| env | 700 | - |" in memory and "| robosuite | 115 | - |" in memory
 
@@ -261,8 +274,8 @@ def test_bad_flags_exit_2_with_one_line_and_nothing_written(capsys):
 def test_every_section_has_its_module_in_the_registry():
     import bench
 
-    assert list(bench.SECTIONS) == ["physics", "render", "env", "agent", "train", "robosuite", "rounds"]
-    assert set(bench.DEFAULT_SECTIONS) == set(bench.SECTIONS) - {"robosuite", "rounds"}
+    assert list(bench.SECTIONS) == ["physics", "render", "env", "agent", "train", "distill", "robosuite", "rounds"]
+    assert set(bench.DEFAULT_SECTIONS) == set(bench.SECTIONS) - {"distill", "robosuite", "rounds"}
     assert bench.SECTIONS["env"] is envs.run_env and bench.SECTIONS["robosuite"] is robosuite.run
 
 

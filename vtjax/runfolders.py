@@ -185,6 +185,11 @@ class Run:
         return column_of(self.sensors, self.variant, self.train_dr)
 
     @property
+    def distilled(self) -> bool:
+        """A student distilled from a teacher (run.py --teacher), not an RL run."""
+        return isinstance(self.config.get("distill"), dict)
+
+    @property
     def label(self) -> str:
         c = self.column
         return COLUMN_BY_KEY[c].label if c else f"{self.variant} ({'+'.join(self.sensors)})"

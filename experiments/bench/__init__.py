@@ -3,9 +3,9 @@
 
 from __future__ import annotations
 
-from bench import agent, envs, robosuite, rounds, train
+from bench import agent, distill, envs, robosuite, rounds, train
 
-# In the order a run prints them; robosuite and rounds (which need robosuite's venv) only on request.
+# In the order a run prints them; distill, robosuite and rounds (which need robosuite's venv) only on request.
 SECTIONS = {"physics": envs.run_physics, "render": envs.run_render, "env": envs.run_env, "agent": agent.run,
-            "train": train.run, "robosuite": robosuite.run, "rounds": rounds.run}
+            "train": train.run, "distill": distill.run, "robosuite": robosuite.run, "rounds": rounds.run}
 DEFAULT_SECTIONS = ("physics", "render", "env", "agent", "train")

@@ -97,6 +97,14 @@ def ratios(rows: list[dict]) -> list[str]:
                 lines.append(f"{r['what'].removeprefix('agent flax ')} DrQ-v2 update, batch {r['batch']}: vtjax / "
                              f"torch {r['rate'] / other[0]['rate']:.2f}x ({r['rate']:.2f} vs "
                              f"{other[0]['rate']:.2f} updates/s)")
+    for r in rows:
+        if r["section"] == "distill" and r["what"].startswith("distill bc") and r.get("rate"):
+            twin = r["what"].replace("distill bc", "distill rl")
+            other = [t for t in rows if t["what"] == twin and t["batch"] == r["batch"] and t.get("rate")]
+            if other:
+                lines.append(f"{r['what'].removeprefix('distill bc ')} student update / RL update, batch {r['batch']}: "
+                             f"{r['rate'] / other[0]['rate']:.2f}x ({1000 / r['rate']:.0f} vs "
+                             f"{1000 / other[0]['rate']:.0f} ms per update)")
     return lines
 
 

@@ -19,6 +19,7 @@ from vtjax.agents import drqv2
 
 run = load_script("run")
 evaluate = load_script("evaluate")
+table1 = load_script("table1")
 TEACHER = ROOT / "experiments" / "results" / "tactile_reach" / "state"
 STUDENT = [*TINY, "--num-envs", "2", "--teacher", str(TEACHER)]
 
@@ -66,6 +67,16 @@ def test_a_student_loads_and_evaluates_like_any_pixel_run(student_run, tmp_path)
     rc, out, err = call(evaluate.main, [copy, *EVAL_TINY])
     assert rc == 0, err
     assert json.loads((copy / "evaluation.json").read_text())["best_seed"] == 0
+    # Table I keeps students apart: skipped with a note there, tabled alone by --students.
+    rc, out, err = call(table1.main, [tmp_path, "--tasks", "tactile_reach", "--columns", "vtp_mp"])
+    assert rc == 0, err
+    assert "a student distilled from a teacher, not RL" in out and "| — |" in out
+    rc, out, err = call(table1.main, [tmp_path, "--tasks", "tactile_reach", "--columns", "vtp_mp", "--students"])
+    assert rc == 0, err
+    assert out.startswith("# Distilled students") and "not the paper's reinforcement learning" in out
+    assert f"distilled from {TEACHER}" in out and (tmp_path / "table1_students.md").is_file()
+    training = next(line for line in out.splitlines() if line.startswith("| TactileReach | Training"))
+    assert "—" not in training
 
 
 def test_a_student_resumes_with_its_own_teacher(student_run, tmp_path):
