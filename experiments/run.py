@@ -406,12 +406,11 @@ def _run(argv, stop: StopFlag | None = None, builders: loop.Builders = loop.Buil
             extra = {"distill": {"teacher": teacher[1], "config": to_dict(dcfg)}}
         elif parse_set(args.set)["distill"]:
             raise UsageError("--set distill.* tunes a student's distillation, which needs --teacher RUN_DIR")
+    notice = None
     if teacher is not None:
         builders = _distill_builders(cfg, teacher, dcfg)
     else:
         notice = loop.cpu_notice(cfg)
-        if notice:
-            print(f"{PROG}: {notice}", file=sys.stderr)
     saved = record or {}
 
     def given(name, default):  # the flag, else the saved run's value (0 counts), else the default
@@ -424,7 +423,7 @@ def _run(argv, stop: StopFlag | None = None, builders: loop.Builders = loop.Buil
                            protocol_episodes=given("protocol_episodes", 0))
     try:
         loop.run(cfg, out, seeds, opts, record=record, preset=_preset_name(args), stop=stop, builders=builders,
-                 extra=extra)
+                 extra=extra, notice=notice and f"{PROG}: {notice}")
     except RunFolderExists as e:
         raise UsageError(f"{e}; pass --resume to continue it, or another --out") from None
     return EXIT_OK

@@ -105,9 +105,12 @@ def _long(seconds: float) -> str:
     return f"{seconds / 3600:.1f} hours" if seconds >= 3600 else f"{seconds / 60:.0f} minutes"
 
 
+NOTICE_AFTER_S = 3600  # a run whose updates alone are expected to take longer gets `cpu_notice`
+
+
 def cpu_notice(cfg: TrainConfig, backend: str | None = None) -> str | None:
-    """On a CPU, for a pixel agent trained by RL: how long its updates alone are expected to take
-    there, and the GPU-less way to a pixel policy (distillation); None elsewhere."""
+    """On a CPU, for a pixel agent trained by RL whose updates alone are expected to take over an
+    hour there: that time, and the GPU-less way to a pixel policy (distillation); None otherwise."""
     if (backend or jax.default_backend()) != "cpu" or cfg.agent.observation != "pixels":
         return None
     a = cfg.agent
@@ -115,6 +118,8 @@ def cpu_notice(cfg: TrainConfig, backend: str | None = None) -> str | None:
     per_update = (CPU_UPDATE_S * a.batch_size / 256 * (cfg.image_size / 84) ** 2 * encoders / 2
                   * 2 / max(1, os.cpu_count() or 1))
     updates = max(0, cfg.steps - a.num_seed_frames) // a.update_every_steps
+    if updates * per_update < NOTICE_AFTER_S:
+        return None
     return (f"a pixel agent learns slowly on a CPU: {updates:,} updates at about {per_update:.2f} s each on "
             f"{os.cpu_count()} cores make about {_long(updates * per_update)} of updates alone. Without a GPU, "
             f"distil a state teacher instead (about an hour on 2 cores): run.py --task {cfg.task} --agent "
@@ -487,7 +492,7 @@ def _write_summary(out: pathlib.Path, finals: dict) -> None:
 
 def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None = None, record: dict | None = None,
         preset: str | None = None, stop: StopFlag | None = None, builders: Builders = Builders(),
-        extra: dict | None = None) -> dict:
+        extra: dict | None = None, notice: str | None = None) -> dict:
     """Trains `seeds` (default: cfg.seed alone) of `cfg` in the run folder `out`; returns
     {seed: final evaluation (its eval.json)} and writes the folder's eval.json summary.
 
@@ -500,7 +505,8 @@ def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None
     run-folder file is written until the first seed's state is ready. A signal (`stop`) raises
     Stopped after saving. `builders` makes the trainer and the multi-seed program (default:
     `vtjax.train`'s). `extra`: more fields of a new run's config.json (a student's "distill"
-    record: its teacher and DAgger settings).
+    record: its teacher and DAgger settings). `notice`: a line logged once the run is validated
+    and built, before anything is written (`cpu_notice`).
     """
     if record is None:
         check_new_folder(out)
@@ -511,6 +517,8 @@ def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None
         raise UsageError(f"videos ({opts.videos}) must be at most eval_episodes ({cfg.eval_episodes}): only the "
                          "final evaluation's episodes are recorded")
     trainer, template, mem, build_s = _build(cfg, out, opts, builders)
+    if notice:
+        log(notice)
     if stop.signum is not None:
         raise Stopped(stop.signum, None, None)
 

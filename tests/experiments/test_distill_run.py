@@ -130,14 +130,25 @@ def test_a_bad_teacher_is_one_message_and_exit_2(argv, fragments, tmp_path):
     assert not out.exists()
 
 
-def test_a_pixel_rl_run_on_a_cpu_says_how_long_and_names_distillation(tmp_path):
-    taken = tmp_path / "taken"
-    taken.mkdir()
-    (taken / "file").write_text("x")
-    rc, _, err = call(run.main, ["--out", taken])  # the paper's run; refused after the notice
-    assert rc == 2
+def test_a_long_pixel_rl_run_on_a_cpu_says_how_long_and_names_distillation(tmp_path):
+    """Once the run is validated (a stand-in trainer, so nothing trains for days)."""
+    from standin import FAKE
+
+    argv = ["--steps", "400000", "--chunk-steps", "400000", "--eval-every", "400000", "--videos", "0"]
+    rc, _, err = call(lambda a: run.main(a, builders=FAKE), [*argv, "--out", tmp_path / "pixels"])
+    assert rc == 0, err
     notice = next(line for line in err.splitlines() if "learns slowly on a CPU" in line)
-    assert "248,000 updates" in notice and "days" in notice
+    assert notice.startswith("run.py: ") and "198,000 updates" in notice and "days" in notice
     assert "--teacher experiments/results/tactile_reach/state" in notice
-    rc, _, err = call(run.main, ["--agent", "state_drqv2", "--out", taken])
-    assert rc == 2 and "learns slowly" not in err
+    rc, _, err = call(lambda a: run.main(a, builders=FAKE), [*argv, "--agent", "state_drqv2", "--out", tmp_path / "s"])
+    assert rc == 0 and "learns slowly" not in err
+
+
+def test_the_notice_scales_with_the_run_and_keeps_quiet_where_it_does_not_apply():
+    from vtjax import loop
+
+    paper = config_lib.TrainConfig(task="door")
+    assert "248,000 updates" in loop.cpu_notice(paper, "cpu") and loop.cpu_notice(paper, "gpu") is None
+    assert loop.cpu_notice(config_lib.TrainConfig(agent=config_lib.make_config("state_drqv2")), "cpu") is None
+    short = config_lib.TrainConfig(agent=config_lib.make_config("mp_drqv2", num_train_steps=6000))
+    assert loop.cpu_notice(short, "cpu") is None  # 1,000 updates: under the hour after which it speaks
