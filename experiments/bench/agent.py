@@ -70,8 +70,8 @@ def describe_agent_input(spec: dict, frame_stack: int, fusion: str) -> str:
     return " + ".join(parts)
 
 
-def bench_agent_update(config_name: str, batch: int, size: int, updates_per_call: int, seconds: float) -> dict:
-    """Flax DrQ-v2 updates/s: `updates_per_call` updates in one compiled lax.scan, state donated."""
+def update_inputs(config_name: str, batch: int, size: int) -> tuple[dict, object, object, dict]:
+    """(frame spec, agent config, a fresh agent state, a random batch) of an update benchmark."""
     from vtjax.agents import drqv2, make_config
 
     variant, sensors = AGENT_CONFIGS[config_name]
@@ -80,7 +80,14 @@ def bench_agent_update(config_name: str, batch: int, size: int, updates_per_call
     config = make_config(variant, batch_size=batch)
     # A copy: init's target critic shares the critic's buffers, and the state is donated.
     state = jax.tree.map(jnp.copy, drqv2.init(jax.random.key(0), config, spec, action_size))
-    data = random_agent_batch(spec, action_size, batch, config.frame_stack)
+    return spec, config, state, random_agent_batch(spec, action_size, batch, config.frame_stack)
+
+
+def bench_agent_update(config_name: str, batch: int, size: int, updates_per_call: int, seconds: float) -> dict:
+    """Flax DrQ-v2 updates/s: `updates_per_call` updates in one compiled lax.scan, state donated."""
+    from vtjax.agents import drqv2
+
+    spec, config, state, data = update_inputs(config_name, batch, size)
     step = jnp.int32(100_000)
 
     def run(state, data, key):

@@ -4,9 +4,8 @@ variant and batch (updates/s, ms per update), and the distillation loop's env st
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 
-from bench.agent import AGENT_CONFIGS, AGENT_TASK, bench_agent_update, describe_agent_input, frame_spec, random_agent_batch
+from bench.agent import bench_agent_update, describe_agent_input, update_inputs
 from bench.common import _call, _compile, _timed, repeat
 
 TEACHER_TASK = "door"  # the loop row's teacher: experiments/results/door/state, its best seed
@@ -14,14 +13,9 @@ TEACHER_TASK = "door"  # the loop row's teacher: experiments/results/door/state,
 
 def bench_bc_update(config_name: str, batch: int, size: int, updates_per_call: int, seconds: float) -> dict:
     """`drqv2.update_bc` updates/s: `updates_per_call` in one compiled lax.scan, state donated."""
-    from vtjax.agents import drqv2, make_config
+    from vtjax.agents import drqv2
 
-    variant, sensors = AGENT_CONFIGS[config_name]
-    spec, action_size = frame_spec(AGENT_TASK, sensors, size)
-    spec = {k: v for k, v in spec.items() if k in sensors or (k == "contact" and "tactile" in sensors)}
-    config = make_config(variant, batch_size=batch)
-    state = jax.tree.map(jnp.copy, drqv2.init(jax.random.key(0), config, spec, action_size))
-    data = random_agent_batch(spec, action_size, batch, config.frame_stack)
+    spec, config, state, data = update_inputs(config_name, batch, size)
 
     def run(state, data, key):
         def one(s, k):

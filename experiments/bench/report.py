@@ -55,6 +55,16 @@ def _best(rows, section: str, prefix: str):
     return max(ok, key=lambda r: r["rate"]) if ok else None
 
 
+def _twins(rows: list[dict], section: str, prefix: str, twin: str):
+    """(row, its twin) pairs of one section: the row named `twin` in place of `prefix`, same batch."""
+    for r in rows:
+        if r["section"] == section and r["what"].startswith(prefix) and r.get("rate"):
+            other = [t for t in rows if t["what"] == r["what"].replace(prefix, twin, 1) and t["batch"] == r["batch"]
+                     and t.get("rate")]
+            if other:
+                yield r, other[0]
+
+
 def ratios(rows: list[dict]) -> list[str]:
     """The side-by-side ratios of this run: vtjax env (each task and policy, its fastest batch)
     vs robosuite, scripted vs random actions, the rounds' per-round ratios, flax update vs torch
@@ -89,22 +99,13 @@ def ratios(rows: list[dict]) -> list[str]:
             lines.append(f"rounds: vtjax env {r['task']} ({r['policy']} actions, carried, batch {r['batch']}) / "
                          f"robosuite {rs_env} with camera, timed in turn: median {m:.1f}x ({lo:.1f}-{hi:.1f}x "
                          f"over {len(values)} rounds)")
-    for r in rows:
-        if r["section"] == "agent" and r["what"].startswith("agent flax") and r.get("rate"):
-            twin = r["what"].replace("agent flax", "agent torch")
-            other = [t for t in rows if t["what"] == twin and t["batch"] == r["batch"] and t.get("rate")]
-            if other:
-                lines.append(f"{r['what'].removeprefix('agent flax ')} DrQ-v2 update, batch {r['batch']}: vtjax / "
-                             f"torch {r['rate'] / other[0]['rate']:.2f}x ({r['rate']:.2f} vs "
-                             f"{other[0]['rate']:.2f} updates/s)")
-    for r in rows:
-        if r["section"] == "distill" and r["what"].startswith("distill bc") and r.get("rate"):
-            twin = r["what"].replace("distill bc", "distill rl")
-            other = [t for t in rows if t["what"] == twin and t["batch"] == r["batch"] and t.get("rate")]
-            if other:
-                lines.append(f"{r['what'].removeprefix('distill bc ')} student update / RL update, batch {r['batch']}: "
-                             f"{r['rate'] / other[0]['rate']:.2f}x ({1000 / r['rate']:.0f} vs "
-                             f"{1000 / other[0]['rate']:.0f} ms per update)")
+    for r, other in _twins(rows, "agent", "agent flax", "agent torch"):
+        lines.append(f"{r['what'].removeprefix('agent flax ')} DrQ-v2 update, batch {r['batch']}: vtjax / "
+                     f"torch {r['rate'] / other['rate']:.2f}x ({r['rate']:.2f} vs {other['rate']:.2f} updates/s)")
+    for r, other in _twins(rows, "distill", "distill bc", "distill rl"):
+        lines.append(f"{r['what'].removeprefix('distill bc ')} student update / RL update, batch {r['batch']}: "
+                     f"{r['rate'] / other['rate']:.2f}x ({1000 / r['rate']:.0f} vs {1000 / other['rate']:.0f} ms "
+                     "per update)")
     return lines
 
 
