@@ -192,7 +192,8 @@ class Run:
     @property
     def label(self) -> str:
         c = self.column
-        return COLUMN_BY_KEY[c].label if c else f"{self.variant} ({'+'.join(self.sensors)})"
+        label = COLUMN_BY_KEY[c].label if c else f"{self.variant} ({'+'.join(self.sensors)})"
+        return f"{label}, distilled" if self.distilled else label
 
     @property
     def seed_dirs(self) -> list[pathlib.Path]:

@@ -14,7 +14,7 @@ import pytest
 
 from .conftest import EVAL_TINY, ROOT, TINY, assert_usage_error, call, load_script
 from vtjax import config as config_lib
-from vtjax import policy
+from vtjax import policy, runfolders
 from vtjax.agents import drqv2
 
 run = load_script("run")
@@ -42,6 +42,8 @@ def test_a_students_config_is_a_pixel_runs_and_names_its_teacher(student_run):
     assert teacher["run"] == str(TEACHER) and teacher["seed"] in (0, 1, 2) and len(teacher["policy_sha256"]) == 64
     assert teacher["config"]["agent"]["variant"] == "state_drqv2"
     assert config_lib.distill_from_dict(record["distill"]["config"]) == config_lib.DistillConfig()
+    found = runfolders.read_run(folder)
+    assert found.distilled and found.column == "vtp_mp" and found.label == "VTP MP, distilled"
     assert "learns slowly on a CPU" not in err
 
 
