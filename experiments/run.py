@@ -61,9 +61,10 @@ EXIT_OK, EXIT_USAGE, EXIT_NONFINITE = 0, 2, 3
 # Presets: TrainConfig fields and agent fields over the variant's. "paper" is the defaults
 # (SPEC sections 4-5). "quick" runs the whole pipeline (seed frames, updates, evaluations,
 # checkpoints) in a few minutes on a 2-core CPU; its returns mean nothing. "distill" (the
-# default with --teacher) is a student's: well within an hour on 2 cores (choices: 16 envs, one
-# behaviour-cloning update of 64 samples per 32 agent steps, so updates and rendering share the
-# time; Adam at 3e-4, since the targets are fixed labels, not bootstrapped values).
+# default with --teacher) is a student's: within an hour on 2 cores (choices: 16 envs, one
+# behaviour-cloning update of 64 samples per 16 agent steps, the ratio whose student still held
+# the task when the teacher handed over (BENCHMARKS.md, "Distilled students"); Adam at 3e-4,
+# since the targets are fixed labels, not bootstrapped values).
 PRESETS: dict[str, dict] = {
     "paper": {},
     "quick": {
@@ -73,7 +74,7 @@ PRESETS: dict[str, dict] = {
     },
     "distill": {
         "num_envs": 16, "chunk_steps": 125, "eval_every": 20_000,
-        "agent": {"num_train_steps": 100_000, "num_seed_frames": 4000, "batch_size": 64, "update_every_steps": 32,
+        "agent": {"num_train_steps": 100_000, "num_seed_frames": 4000, "batch_size": 64, "update_every_steps": 16,
                   "lr": 3e-4},
     },
 }
