@@ -110,7 +110,7 @@ def test_distill_section_times_both_updates_and_the_loop():
     (bc,), (rl,), (loop,) = _rows(rows, "distill bc"), _rows(rows, "distill rl"), _rows(rows, "distill loop")
     assert bc["rate"] > 0 and rl["rate"] > 0 and "ms/update" in bc["note"] and bc["unit"] == "updates/s"
     assert loop["rate"] > 0 and loop["unit"] == "env steps/s" and "teacher seed" in loop["note"]
-    assert "student update / RL update, batch 4" in text
+    assert "student update's speed / RL update's, batch 4" in text
 
 
 @pytest.mark.slow  # compiles TactileLift's physics and full env under two policies: ~6 min on 2 cores
@@ -198,7 +198,7 @@ def test_ratios_and_memory_table():
     assert "multipath 84px DrQ-v2 update, batch 256: vtjax / torch 2.00x" in text
     student = report.ratios([row("distill", "distill bc multipath 84px", 64, 4.0),
                              row("distill", "distill rl multipath 84px", 64, 2.0)])
-    assert student == ["multipath 84px student update / RL update, batch 64: 2.00x (250 vs 500 ms per update)"]
+    assert student == ["multipath 84px student update's speed / RL update's, batch 64: 2.00x (250 vs 500 ms per update)"]
     memory = report.memory_table(rows)
     assert "| env | 700 | - |" in memory and "| robosuite | 115 | - |" in memory
 

@@ -103,7 +103,7 @@ def ratios(rows: list[dict]) -> list[str]:
         lines.append(f"{r['what'].removeprefix('agent flax ')} DrQ-v2 update, batch {r['batch']}: vtjax / "
                      f"torch {r['rate'] / other['rate']:.2f}x ({r['rate']:.2f} vs {other['rate']:.2f} updates/s)")
     for r, other in _twins(rows, "distill", "distill bc", "distill rl"):
-        lines.append(f"{r['what'].removeprefix('distill bc ')} student update / RL update, batch {r['batch']}: "
+        lines.append(f"{r['what'].removeprefix('distill bc ')} student update's speed / RL update's, batch {r['batch']}: "
                      f"{r['rate'] / other['rate']:.2f}x ({1000 / r['rate']:.0f} vs {1000 / other['rate']:.0f} ms "
                      "per update)")
     return lines
