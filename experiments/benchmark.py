@@ -1,4 +1,4 @@
-"""Throughput benchmarks: prints a table and appends a dated section to BENCHMARKS.md.
+"""Throughput benchmarks: prints a table and writes it, dated, to its own report file.
 
     python experiments/benchmark.py                      # physics, render, env, agent, train
     python experiments/benchmark.py --robosuite          # ... and the robosuite baseline rows
@@ -9,6 +9,7 @@
     python experiments/benchmark.py --only distill --distill-batch 64,256 --train-envs 16
     python experiments/benchmark.py --quick --no-write   # every section, small sizes, minutes
     python experiments/benchmark.py --no-write           # print only
+    python experiments/benchmark.py --report run.md      # the report there (default: docs/benchmarks/)
 
 Sections:
 
@@ -123,7 +124,10 @@ def parse_args(argv=None):
                    help="small sizes and short timings for a smoke run (flags given explicitly still win)")
     p.add_argument("--use-cache", action="store_true",
                    help="keep JAX's persistent compilation cache on (compile times then measure cache loads)")
-    p.add_argument("--no-write", action="store_true", help="print the table but do not append to BENCHMARKS.md")
+    p.add_argument("--no-write", action="store_true", help="print the table but write no report file")
+    p.add_argument("--report", type=pathlib.Path, default=None,
+                   help="the report file to write (default: docs/benchmarks/<date>-<sections>.md, a new file; "
+                        "BENCHMARKS.md files what it measures by hand)")
     args = p.parse_args(argv)
 
     q = args.quick
@@ -205,11 +209,20 @@ def _run(argv) -> int:
     print()
     print(text)
     if not args.no_write:
-        path = ROOT / "BENCHMARKS.md"
-        existing = path.read_text() if path.exists() else "# Benchmarks\n\nProduced by `experiments/benchmark.py`.\n"
-        write_atomic(path, existing.rstrip() + "\n\n" + text + "\n")
-        print(f"\nappended to {path}")
+        path = args.report or report_path(ROOT / "docs" / "benchmarks", args.sections, datetime.date.today())
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(path, "# " + text.removeprefix("## ") + "\n")
+        print(f"\nwritten to {path}")
     return 0
+
+
+def report_path(folder: pathlib.Path, sections, day: datetime.date) -> pathlib.Path:
+    """A new report file in `folder` named by the day and the sections; never an existing one."""
+    stem = f"{day.isoformat()}-{'-'.join(sections)}"
+    path, n = folder / f"{stem}.md", 2
+    while path.exists():
+        path, n = folder / f"{stem}-{n}.md", n + 1
+    return path
 
 
 def main(argv=None) -> int:

@@ -41,12 +41,13 @@ import numpy as np
 
 from vtjax import checkpoint as ckpt
 from vtjax import train
-from vtjax.config import from_dict
+from vtjax.runrecord import read_record
 
 from vtjax.cli import Parser, UsageError, count, enable_compilation_cache, script_main, write_atomic, write_json
 from vtjax.metrics import evaluation_record
 from vtjax.policy import load_policy
-from vtjax.runfolders import EVALUATION_FILE, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, VIDEO_DIR, seed_dir
+from vtjax.runfolders import EVALUATION_FILE, VIDEO_DIR, best_seed, seed_dir
+from vtjax.paper import PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS
 
 PROG = "evaluate.py"
 CSV_FILE = "evaluation.csv"
@@ -101,15 +102,10 @@ def load_run(run_dir: pathlib.Path) -> LoadedRun:
     if not run_dir.is_dir():
         raise UsageError(f"{run_dir} is not a folder")
     try:
-        record = ckpt.read_run_config(run_dir)
-        cfg = from_dict(record["config"])
+        rec = read_record(run_dir)
     except ckpt.CheckpointError as e:
         raise UsageError(str(e)) from None
-    except (ValueError, TypeError) as e:
-        raise UsageError(f"{run_dir / ckpt.CONFIG_FILE}: {e}") from None
-    seeds = record.get("seeds") or [cfg.seed]
-    if not isinstance(seeds, list) or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
-        raise UsageError(f"{run_dir / ckpt.CONFIG_FILE}: \"seeds\" must be a list of integers, got {seeds!r}")
+    record, cfg, seeds = rec.data, rec.config, rec.seeds
     dirs = {s: seed_dir(run_dir, s) for s in seeds}
 
     # A seed's agent comes from its newest checkpoint, else (a run with --checkpoint-every 0, or
@@ -189,7 +185,7 @@ def evaluate_run(loaded: LoadedRun, protocols, episodes: int, best_episodes: int
         per_seed[s] = {"step": loaded.steps[s], **evaluation_record(ev("same", agent, jax.random.fold_in(base, 0), episodes))}
         _log(f"seed {s} (step {loaded.steps[s]}): {episodes} episodes, return {per_seed[s]['return_mean']:.2f} ± "
              f"{per_seed[s]['return_std']:.2f} ({time.perf_counter() - t0:.1f} s)")
-    best = max(per_seed, key=lambda s: (per_seed[s]["return_mean"], -s))
+    best = best_seed({s: v["return_mean"] for s, v in per_seed.items()})
     pooled = {k: [x for s in per_seed.values() for x in s["per_episode"][k]] for k in ("return", "success", "contacts")}
     training = {"seeds": sorted(per_seed), "episodes_per_seed": episodes, **evaluation_record(pooled),
                 "seed_means_std": float(np.std([s["return_mean"] for s in per_seed.values()]))}

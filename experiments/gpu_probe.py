@@ -33,9 +33,9 @@ import vtjax
 import jax
 import jax.numpy as jnp
 
-from vtjax.agents import drqv2, frame_stack, make_config
-from vtjax.config import COMPUTE_DTYPES
-from vtjax.train import MULTI_SEED_LAYOUTS, TrainConfig, make_env, make_multi_seed, make_train, seed_map
+from vtjax.agents import drqv2, frame_stack
+from vtjax.config import COMPUTE_DTYPES, TrainConfig, make_config
+from vtjax.train import MULTI_SEED_LAYOUTS, make_env, make_multi_seed, make_train, seed_map
 
 STEPS_PER_CALL = 10
 PROFILE_CALLS = 3  # traced calls per profiled row

@@ -35,7 +35,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vtjax.cli import Parser, UsageError, script_main  # noqa: E402
-from vtjax.runfolders import COLUMNS, PAPER, PROTOCOL_LABELS, PROTOCOLS, TASK_LABELS, Run, find_runs  # noqa: E402
+from vtjax.runfolders import Run, find_runs  # noqa: E402
+from vtjax.paper import COLUMNS, PAPER, PROTOCOL_LABELS, PROTOCOLS, TASK_LABELS
 
 PROG = "plots.py"
 BANDS = ("minmax", "std")

@@ -30,14 +30,15 @@ import numpy as np
 from PIL import Image
 
 from vtjax import loop
-from vtjax.agents import make_config
-from vtjax.cli import UsageError, enable_compilation_cache
+from vtjax.config import TrainConfig, make_config
+from vtjax.cli import enable_compilation_cache
+from vtjax.errors import RunError
 from vtjax.envs.scripted import scripted_policy
 from vtjax.metrics import Metrics
 from vtjax.policy import load_agent
 from vtjax.runfolders import seed_dir
 from vtjax.runrecord import RunFolderExists, RunOptions, check_new_folder
-from vtjax.train import TrainConfig, chunks_needed
+from vtjax.train import chunks_needed
 
 
 def save_png(path: pathlib.Path, image: np.ndarray, scale: int = 4) -> None:
@@ -59,7 +60,7 @@ def main(argv=None) -> int:
         check_new_folder(out / "run")
     except RunFolderExists as e:
         p.error(f"{e} (from an earlier quickstart): pass another --out")
-    except UsageError as e:
+    except RunError as e:
         p.error(str(e))
     out.mkdir(parents=True, exist_ok=True)
     enable_compilation_cache()

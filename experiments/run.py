@@ -46,7 +46,8 @@ from vtjax.checkpoint import CheckpointError
 from vtjax.cli import (AGENT_TYPES, DISTILL_TYPES, TRAIN_SETTABLE, TRAIN_TYPES, Parser, UsageError, count,
                        enable_compilation_cache, parse_set)
 from vtjax.config import (DEFAULT_SENSORS, INT32_MAX, SENSORS, TRAIN_DR, VARIANTS, ConfigError, DistillConfig,
-                          TrainConfig, check_sensors, distill_from_dict, to_dict)
+                          TrainConfig, distill_from_dict, parse_sensors, to_dict)
+from vtjax.errors import RunError
 from vtjax.guards import NonFinite, StopFlag, Stopped
 from vtjax.runfolders import VIDEO_DIR
 from vtjax.runrecord import RunFolderExists, RunOptions, check_resume, read_resume_record
@@ -85,12 +86,10 @@ _positive_int, _non_negative_int = count(1), count(0)
 
 
 def _sensors(text: str) -> tuple[str, ...]:
-    names = tuple(s.strip() for s in text.replace("+", ",").split(",") if s.strip())
     try:
-        check_sensors(names)
+        return parse_sensors(text)
     except ConfigError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
-    return tuple(s for s in SENSORS if s in names)  # vtjax.make's order
 
 
 def _seeds(text: str) -> tuple[int, ...]:
@@ -197,7 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "instead of RL; distill.* keys of --set tune it ("
                         + ", ".join(f"distill.{k}" for k in DISTILL_TYPES) + ") (default: off)")
     p.add_argument("--teacher-seed", type=_non_negative_int,
-                   help="the teacher run's seed whose policy.npz teaches (default: its best final evaluation)")
+                   help="the teacher run's seed whose policy.npz teaches (default: the best final evaluation "
+                        "return, ties to the lower seed)")
     return p
 
 
@@ -472,7 +472,7 @@ def main(argv: list[str] | None = None, builders: loop.Builders = loop.Builders(
     try:
         with _QuietOrbaxFailures():
             return _run(argv, stop, builders)
-    except (UsageError, ConfigError) as e:
+    except (RunError, ConfigError) as e:
         print(f"{PROG}: error: {_one_line(str(e))}", file=sys.stderr)
         return EXIT_USAGE
     except NonFinite as e:

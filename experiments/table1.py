@@ -37,8 +37,8 @@ import sys
 
 from vtjax.cli import Parser, UsageError, count, script_main, write_atomic
 from vtjax.config import TASKS
-from vtjax.runfolders import (CHECKPOINT_DIR, COLUMN_BY_KEY, COLUMNS, EVAL_FILE, EVALUATION_FILE, PAPER, POLICY_FILE,
-                              PROTOCOL_FILE, PROTOCOL_LABELS, TASK_LABELS, Run, find_runs)
+from vtjax.runfolders import CHECKPOINT_DIR, EVAL_FILE, EVALUATION_FILE, POLICY_FILE, PROTOCOL_FILE, Run, find_runs
+from vtjax.paper import COLUMN_BY_KEY, COLUMNS, PAPER, PROTOCOL_LABELS, TASK_LABELS
 
 HERE = pathlib.Path(__file__).resolve().parent
 

@@ -300,12 +300,3 @@ def test_a_replay_of_another_size_is_resized_when_its_slots_fit(tmp_path):
             assert_same(got.agent, make_state().agent)
         with pytest.raises(ckpt.CheckpointError, match="8 of them written.*has 8, which cannot hold them"):
             c.restore(jax.eval_shape(lambda: _replay_state(8)))
-
-
-def test_the_policy_names_readme_documents_here_are_vtjax_policys():
-    from vtjax import policy
-
-    assert (ckpt.load_agent, ckpt.LoadedAgent, ckpt.save_policy, ckpt.load_policy) == \
-        (policy.load_agent, policy.LoadedAgent, policy.save_policy, policy.load_policy)
-    with pytest.raises(AttributeError, match="no attribute 'config_to_dict'"):
-        ckpt.config_to_dict  # noqa: B018

@@ -69,8 +69,8 @@ def test_the_best_seed_teaches_by_default_and_the_record_names_it(teacher):
     finals = {}
     for s in (0, 1, 2):
         final = json.loads((TEACHER / f"seed_{s}" / "eval.json").read_text())
-        finals[s] = (final["success_rate"], final["return_mean"])
-    assert record["seed"] == max(finals, key=finals.get) == t.config.seed
+        finals[s] = final["return_mean"]
+    assert record["seed"] == max(finals, key=lambda s: (finals[s], -s)) == t.config.seed
     assert record["run"] == str(TEACHER) and len(record["policy_sha256"]) == 64
     assert t.config.sensors == ("proprio", "object") and t.agent.config.observation == "state"
 

@@ -16,7 +16,7 @@ from standin import FAKE, FAULTS
 
 from vtjax import checkpoint as ckpt
 from vtjax import loop, policy, runfolders
-from vtjax.cli import UsageError
+from vtjax.errors import RunError
 from vtjax.config import TrainConfig, from_dict, make_config
 from vtjax.guards import NonFinite
 from vtjax.metrics import Metrics
@@ -88,7 +88,7 @@ def test_several_seeds_train_in_one_program_in_seed_folders(tmp_path, capsys):
         [r["critic_loss"] for r in Metrics(out / "seed_3").rows()]
 
 
-def test_no_checkpoints_and_the_final_agents_protocols(tmp_path, monkeypatch, capsys):
+def test_no_checkpoints_and_the_final_agents_protocols(tmp_path, capsys):
     seen = []
 
     def evaluation(cfg, dr, episodes):  # stands in for the three protocol programs
@@ -98,9 +98,9 @@ def test_no_checkpoints_and_the_final_agents_protocols(tmp_path, monkeypatch, ca
             return {"return": ret, "success": ret > 1.0, "contacts": jnp.ones(episodes)}
         return run_it
 
-    monkeypatch.setattr(loop, "evaluation", evaluation)
     out = tmp_path / "r"
-    loop.run(_cfg(40), out, seeds=(0, 1), opts=_opts(checkpoint_every=0, protocol_episodes=4), builders=FAKE)
+    loop.run(_cfg(40), out, seeds=(0, 1), opts=_opts(checkpoint_every=0, protocol_episodes=4),
+             builders=FAKE._replace(evaluation=evaluation))
     assert sorted(seen, key=str) == sorted([(None, 4), ("dynamics", 4), ("visual", 4)] * 2, key=str)
     for seed in (0, 1):
         d = out / f"seed_{seed}"
@@ -167,7 +167,7 @@ def test_a_non_finite_agent_stops_before_its_chunk_is_logged_or_saved(tmp_path):
 def test_the_library_run_refuses_a_folder_that_is_not_empty(tmp_path):
     never = loop.Builders(make_train=lambda cfg: pytest.fail("built a trainer for a folder in use"))
     (tmp_path / "notes.txt").write_text("mine")
-    with pytest.raises(UsageError, match="already exists"):
+    with pytest.raises(RunError, match="already exists"):
         loop.run(TrainConfig(), tmp_path, builders=never)
     assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
 

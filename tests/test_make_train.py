@@ -2,8 +2,8 @@
 
 import dataclasses
 
-from vtjax.agents import make_config
-from vtjax.train import TrainConfig, make_train
+from vtjax.config import TrainConfig, make_config
+from vtjax.train import make_train
 
 
 def _cfg(**kw):

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from vtjax.cli import UsageError
+from vtjax.errors import RunError
 from vtjax.config import TrainConfig, make_config
 from vtjax.memory import available_memory, check_memory, nbytes
 
@@ -46,9 +46,10 @@ def test_memory_check_uses_the_devices_allocator_limit_and_names_both_numbers():
     assert needed == per * 10_000 + 4 * 2  # the slots plus the written counters
     est = check_memory(template, cfg, device=_Device({"bytes_limit": needed + 10, "bytes_in_use": 0}))
     assert est["replay"] == per * 10_000 and est["available"] == needed + 10
-    with pytest.raises(UsageError) as e:
+    with pytest.raises(RunError) as e:
         check_memory(template, cfg, device=_Device({"bytes_limit": 10**6, "bytes_in_use": 4000}))
     msg = str(e.value)
+    assert type(e.value) is RunError  # the library's error, not a script's UsageError
     assert f"{per * 10_000:,} bytes" in msg and f"{per:,} bytes per transition x 10,000 transitions" in msg
     assert f"{10**6 - 4000:,} bytes" in msg and "cuda:0 (memory_stats)" in msg and "replay_capacity" in msg
     # A device without memory_stats is not checked (the estimate says why).

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from flax import struct
 
-from vtjax.agents import make_config
-from vtjax.train import MULTI_SEED_LAYOUTS, LoopParts, TrainConfig, Trainer, make_multi_seed, make_train, round_record
+from vtjax.config import TrainConfig, make_config
+from vtjax.train import MULTI_SEED_LAYOUTS, LoopParts, Trainer, make_multi_seed, make_train, round_record
 
 
 @struct.dataclass

@@ -97,3 +97,59 @@ def test_no_module_edits_sys_path():
     for path in [*(ROOT / "experiments").glob("*.py"), *_modules("vtjax").values()]:
         calls = [ast.unparse(n.func) for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, ast.Call)]
         assert not [c for c in calls if c.startswith("sys.path.")], path
+
+
+CORE = ("config", "train", "sharding", "distill", "envs", "render", "agents")  # the pure-functional core
+HARNESS = ("loop", "checkpoint", "runfolders", "runrecord", "policy", "metrics", "guards", "memory", "videos", "cli",
+           "gym", "playground")  # run folders, adapters and the scripts' helpers
+
+
+def test_the_core_never_imports_the_run_harness_or_the_adapters():
+    mods = _modules("vtjax")
+    assert set(CORE) | set(HARNESS) <= {m.split(".")[1] for m in mods if "." in m}  # every name is a module
+    for m, path in mods.items():
+        if "." not in m or m.split(".")[1] not in CORE:
+            continue
+        for mod, name in _imports(path, top_level_only=False):
+            target = f"{mod}.{name}" if name else mod
+            assert not any(target == f"vtjax.{h}" or target.startswith(f"vtjax.{h}.") or mod == f"vtjax.{h}"
+                           for h in HARNESS), (m, target)
+
+
+def test_each_public_name_has_one_home_and_is_imported_from_it():
+    """A module's __all__ lists what it defines (or its subpackages do), and the library, the
+    scripts and the tests import each vtjax class and function from that home."""
+    import importlib
+    import inspect
+
+    def home_of(obj):
+        return getattr(obj, "__module__", "") if inspect.isclass(obj) or inspect.isfunction(obj) else None
+
+    checked = 0
+    for m in _modules("vtjax"):
+        mod = importlib.import_module(m)
+        for name in getattr(mod, "__all__", ()):
+            home = home_of(getattr(mod, name))
+            if home and home.startswith("vtjax"):  # vtjax.playground.State is mujoco_playground's own
+                assert home == m or home.startswith(m + "."), f"{m}.__all__ lists {name}, whose home is {home}"
+                checked += 1
+    assert checked > 100
+    files = [*(ROOT / "vtjax").rglob("*.py"), *(ROOT / "experiments").rglob("*.py"), *(ROOT / "tests").rglob("*.py")]
+    for path in files:
+        for mod_name, name in _imports(path, top_level_only=False):
+            if not mod_name.startswith("vtjax") or name is None:
+                continue
+            mod = importlib.import_module(mod_name)
+            home = home_of(getattr(mod, name, None))
+            if home and home.startswith("vtjax") and home != mod_name:
+                assert home.startswith(mod_name + ".") and name in getattr(mod, "__all__", ()), \
+                    f"{path.relative_to(ROOT)} imports {name} from {mod_name}; its home is {home}"
+
+
+def test_the_library_raises_its_own_error_not_the_scripts():
+    # vtjax.cli is the scripts' helpers: its UsageError is for their flags, RunError the library's.
+    for m, path in _modules("vtjax").items():
+        if m in ("vtjax.cli", "vtjax.errors"):
+            continue
+        names = {name for mod, name in _imports(path, top_level_only=False) if mod == "vtjax.cli"}
+        assert "UsageError" not in names and "Parser" not in names, (m, names)

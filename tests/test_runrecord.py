@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from vtjax import checkpoint as ckpt
-from vtjax.cli import UsageError
+from vtjax.errors import RunError
 from vtjax.config import TrainConfig, from_dict, make_config
 from vtjax.runrecord import (RunFolderExists, RunOptions, check_new_folder, check_resume, finished, new_record,
                              read_resume_record, versions)
@@ -40,7 +40,7 @@ def test_a_new_run_needs_an_empty_or_absent_folder(tmp_path):
     (tmp_path / "notes.txt").write_text("mine")
     with pytest.raises(RunFolderExists, match="already exists and is not empty"):
         check_new_folder(tmp_path)
-    with pytest.raises(UsageError, match="is a file, not a folder"):
+    with pytest.raises(RunError, match="is a file, not a folder"):
         check_new_folder(tmp_path / "notes.txt" / "run")
 
 
@@ -49,15 +49,15 @@ def test_a_resume_may_change_the_steps_only_and_needs_a_checkpoint_of_its_seed(t
     record = read_resume_record(out)
     more = dataclasses.replace(CFG, agent=dataclasses.replace(CFG.agent, num_train_steps=200))
     assert check_resume(out, record, more) == (0,)
-    with pytest.raises(UsageError, match=r"only agent.num_train_steps .* horizon: 500 -> 50; lr: 0.0001 -> 0.001"):
+    with pytest.raises(RunError, match=r"only agent.num_train_steps .* horizon: 500 -> 50; lr: 0.0001 -> 0.001"):
         check_resume(out, record, dataclasses.replace(CFG, horizon=50, agent=dataclasses.replace(CFG.agent, lr=1e-3)))
-    with pytest.raises(UsageError, match=r"seeds: \[0\] -> \[1\]"):
+    with pytest.raises(RunError, match=r"seeds: \[0\] -> \[1\]"):
         check_resume(out, record, CFG, seeds=(1,))
     other = _folder(tmp_path / "other", checkpoint_seed=3)
-    with pytest.raises(UsageError, match="is of seed 3, the folder's seed is 0"):
+    with pytest.raises(RunError, match="is of seed 3, the folder's seed is 0"):
         check_resume(other, read_resume_record(other), CFG)
     fresh = _folder(tmp_path / "fresh")
-    with pytest.raises(UsageError, match="stopped before its first checkpoint"):
+    with pytest.raises(RunError, match="stopped before its first checkpoint"):
         check_resume(fresh, read_resume_record(fresh), CFG)
     assert finished(out / "seed_0", 20) is None  # a checkpoint but no final evaluation
 
@@ -68,5 +68,38 @@ def test_a_resume_record_with_bad_fields_is_refused(tmp_path):
     for key, value, fragment in (("seeds", [0, 0], "distinct"), ("keep_checkpoints", 0, "positive integer"),
                                  ("seed_layout", "diagonal", "chunks, interleaved, vmap")):
         (out / ckpt.CONFIG_FILE).write_text(json.dumps({**record, key: value}))
-        with pytest.raises(UsageError, match=f"cannot resume: .*{key}.*{fragment}"):
+        with pytest.raises(RunError, match=f"cannot resume: .*{key}.*{fragment}"):
             read_resume_record(out)
+
+
+def test_one_reader_gives_the_config_and_seeds_and_one_seeds_rule_for_every_reader(tmp_path):
+    from vtjax.runfolders import read_run, record_seeds
+    from vtjax.runrecord import read_record
+
+    out = _folder(tmp_path, seeds=(3, 5))
+    rec = read_record(out)
+    assert rec.config == CFG and rec.seeds == (3, 5) and rec.path == out
+    assert rec.seed_config(5).seed == 5 and rec.seed_config(5).agent == CFG.agent
+    with pytest.raises(ckpt.CheckpointError, match=r"has no seed 4; its seeds: \[3, 5\]"):
+        rec.seed_config(4)
+    record = json.loads((out / ckpt.CONFIG_FILE).read_text())
+    # Without "seeds", the config's own seed.
+    assert record_seeds({"config": {**record["config"], "seed": 7}}) == (7,)
+    for bad in ([], [0, 0], [-1], [True], [0.5], [2**31], "0", {"0": 1}):
+        (out / ckpt.CONFIG_FILE).write_text(json.dumps({**record, "seeds": bad}))
+        with pytest.raises(ckpt.CheckpointError, match=r"config\.json: \"seeds\" must be a non-empty list of distinct"):
+            read_record(out)
+        with pytest.raises(RunError, match="cannot resume: .*distinct"):
+            read_resume_record(out)
+        assert read_run(out) is None  # the run finder skips what the readers refuse
+    (out / ckpt.CONFIG_FILE).write_text(json.dumps({**record, "config": {**record["config"], "num_envs": 0}}))
+    with pytest.raises(ckpt.CheckpointError, match=r"config\.json: .*num_envs"):
+        read_record(out)
+
+
+def test_the_best_seed_is_the_highest_mean_return_ties_to_the_lowest_seed():
+    from vtjax.runfolders import best_seed
+
+    assert best_seed({0: 1.0, 1: 3.0, 2: 2.0}) == 1
+    assert best_seed({4: 2.0, 1: 2.0, 9: 2.0}) == 1
+    assert best_seed({2: float("-inf")}) == 2

@@ -28,8 +28,8 @@ CHILD = r"""
 import json, os
 import vtjax, jax, jax.numpy as jnp, numpy as np
 from vtjax import sharding
-from vtjax.agents import make_config
-from vtjax.train import TrainConfig, make_train
+from vtjax.config import TrainConfig, make_config
+from vtjax.train import make_train
 
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

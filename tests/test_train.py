@@ -18,8 +18,8 @@ import jax
 import numpy as np
 import pytest
 
-from vtjax.agents import make_config
-from vtjax.train import TrainConfig, chunks_needed, evaluate, make_multi_seed, make_train, replay_slots
+from vtjax.config import TrainConfig, make_config
+from vtjax.train import chunks_needed, evaluate, make_multi_seed, make_train, replay_slots
 
 STEPS = 3000
 

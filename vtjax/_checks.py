@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-import typing
-
 
 def is_int(value, low: int | None = None, high: int | None = None) -> bool:
     """`value` is an int (not a bool, which Python counts as one) within [low, high]."""
@@ -12,7 +9,7 @@ def is_int(value, low: int | None = None, high: int | None = None) -> bool:
             and (high is None or value <= high))
 
 
-def field_types(cls) -> dict:
-    """{field name: resolved type} of a config dataclass."""
-    hints = typing.get_type_hints(cls)
-    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+def check_positive_int(value, name: str, error: type[Exception] = ValueError, unit: str = "") -> None:
+    """`error` naming `name` unless `value` is a positive int (not a bool)."""
+    if not is_int(value, 1):
+        raise error(f"{name} must be a positive integer{unit}, got {value!r}")

@@ -44,7 +44,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from vtjax.agents import replay
-from vtjax._checks import is_int
+from vtjax._checks import check_positive_int
 from vtjax.runfolders import CHECKPOINT_DIR, CONFIG_FILE, POLICY_FILE
 
 _COMMITTED = "_CHECKPOINT_METADATA"  # written into a step folder before orbax renames it into place
@@ -138,8 +138,7 @@ class Checkpoints:
     def __init__(self, directory: str | pathlib.Path, keep: int = 3, create: bool = True, cleanup_tmp: bool = False):
         """`cleanup_tmp`: delete temporary folders of saves a crash cut short (for the writer of a
         run; readers leave the folder as it is)."""
-        if not is_int(keep, 1):
-            raise ValueError(f"keep must be a positive integer, got {keep!r}")
+        check_positive_int(keep, "keep")
         self.directory = pathlib.Path(directory).absolute()
         if not create and not self.directory.is_dir():
             raise CheckpointError(f"no checkpoint folder {self.directory}")
@@ -399,19 +398,6 @@ def read_run_config(run_dir: str | pathlib.Path) -> dict:
     if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
         raise CheckpointError(f"{path} has no \"config\" object; is it a vtjax run folder?")
     return data
-
-
-_MOVED = {"LoadedAgent": "vtjax.policy", "load_agent": "vtjax.policy", "save_policy": "vtjax.policy",
-          "load_policy": "vtjax.policy"}
-
-
-def __getattr__(name: str):
-    # Callers that import these from here keep working; importing on use keeps this module below vtjax.policy.
-    if name in _MOVED:
-        import importlib
-
-        return getattr(importlib.import_module(_MOVED[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = ["CHECKPOINT_DIR", "CONFIG_FILE", "POLICY_FILE", "CheckpointError", "Checkpoints", "abstract", "leaf_name",

@@ -16,6 +16,7 @@ import sys
 from collections.abc import Callable
 
 from vtjax.config import AgentConfig, ConfigError, DistillConfig, TrainConfig, coerce, field_types
+from vtjax.errors import RunError
 
 TRAIN_TYPES = field_types(TrainConfig)
 AGENT_TYPES = field_types(AgentConfig)
@@ -23,8 +24,8 @@ DISTILL_TYPES = field_types(DistillConfig)  # --set distill.<field>: a student's
 TRAIN_SETTABLE = tuple(k for k in TRAIN_TYPES if k != "agent")  # --set names of train fields
 
 
-class UsageError(Exception):
-    """Bad input: printed as one line, exit status 2."""
+class UsageError(RunError):
+    """A script's bad input: printed as one line, exit status 2."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -37,13 +38,13 @@ class Parser(argparse.ArgumentParser):
 def script_main(prog: str, run: Callable[[list[str] | None], int], argv: list[str] | None = None,
                 interrupted: str = "interrupted") -> int:
     """A script's exit status: run(argv)'s; --help's 0 (argparse's SystemExit); 2 after a
-    UsageError or ConfigError, printed as one ``<prog>: error: ...`` line; 130 after Ctrl-C,
+    RunError (a UsageError among them) or ConfigError, printed as one ``<prog>: error: ...`` line; 130 after Ctrl-C,
     printed as ``<prog>: <interrupted>``."""
     try:
         return run(argv)
     except SystemExit as e:
         return int(e.code or 0)
-    except (UsageError, ConfigError) as e:
+    except (RunError, ConfigError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -21,7 +21,13 @@ import math
 import types
 import typing
 
-from vtjax._checks import field_types, is_int
+from vtjax._checks import is_int
+
+
+def field_types(cls) -> dict:
+    """{field name: resolved type} of a config dataclass."""
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
 
 
 class ConfigError(ValueError):
@@ -182,6 +188,19 @@ def check_variant(variant) -> None:
 
 def check_task(task) -> None:
     _need(isinstance(task, str) and task in TASKS, f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
+
+
+def split_names(text: str) -> tuple[str, ...]:
+    """The names in "camera,proprio" or "camera+proprio", stripped, empty ones dropped (the one
+    parser of sensor and DR lists given as text)."""
+    return tuple(v.strip() for v in text.replace("+", ",").split(",") if v.strip())
+
+
+def parse_sensors(text: str) -> tuple[str, ...]:
+    """Sensors from text ("camera,tactile,proprio"), checked (`check_sensors`) and in vtjax.make's order."""
+    names = split_names(text)
+    check_sensors(names)
+    return tuple(s for s in SENSORS if s in names)
 
 
 def check_sensors(sensors: tuple) -> None:
@@ -441,4 +460,4 @@ def from_dict(d: dict) -> TrainConfig:
 __all__ = ["COMPUTE_DTYPES", "DEFAULT_SENSORS", "DR_MODES", "FUSIONS", "IMAGE_SENSORS", "INT32_MAX", "MAX_IMAGE_SIZE",
            "MIN_IMAGE_SIZE", "OBSERVATIONS", "SENSORS", "TASKS", "TRAIN_DR", "VARIANTS", "VECTOR_SENSORS",
            "AgentConfig", "ConfigError", "DistillConfig", "TrainConfig", "agent_from_dict", "distill_from_dict", "check_image_size", "check_sensors",
-           "check_task", "check_variant", "coerce", "field_types", "from_dict", "make_config", "to_dict", "validate"]
+           "check_task", "check_variant", "coerce", "field_types", "from_dict", "make_config", "parse_sensors", "split_names", "to_dict", "validate"]

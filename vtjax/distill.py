@@ -32,8 +32,7 @@ from flax import struct
 import vtjax
 from vtjax.agents import drqv2, frame_stack, replay
 from vtjax.config import IMAGE_SENSORS, SENSORS, ConfigError, DistillConfig, TrainConfig, validate
-from vtjax.train import (LoopParts, Trainer, env_frame, evaluation, eval_env, replay_slots, round_record,
-                         step_metrics, summarize_chunk)
+from vtjax.train import Trainer, assemble, env_frame, replay_slots, step_metrics, summarize_chunk, update_schedule
 
 
 class Teacher(NamedTuple):
@@ -112,9 +111,7 @@ def make_distill(cfg: TrainConfig, teacher: Teacher, dcfg: DistillConfig = Disti
     if t_agent.action_size != env.action_size:
         raise ConfigError(f"the teacher acts in {t_agent.action_size} dimensions, {cfg.task} in {env.action_size}")
     n = cfg.num_envs
-    every = agent_cfg.update_every_steps
-    updates_per_iter = max(1, n // every)
-    update_period = max(1, every // n)
+    updates_per_iter, update_period = update_schedule(cfg)
 
     def views(obs: dict, contact: jax.Array) -> tuple[dict, dict]:
         """(student frame, teacher frame) of one env step's observations."""
@@ -145,8 +142,7 @@ def make_distill(cfg: TrainConfig, teacher: Teacher, dcfg: DistillConfig = Disti
         key, k_mix, k_noise, k_upd = jax.random.split(ts.key, 4)
         label = labels(ts.teacher_frames)
         beta = handover(dcfg, ts.step)
-        # While the teacher drives every env the student's forward pass is skipped (a scalar
-        # predicate, so it really is skipped).
+        # Skipped while beta is 1 (only the teacher acts); under the seeds' vmap it is a select.
         student = jax.lax.cond(
             beta < 1.0,
             lambda: drqv2.act(ts.agent, frame_stack.stack_frames(ts.frames), 0, k_noise, eval_mode=True),
@@ -171,24 +167,6 @@ def make_distill(cfg: TrainConfig, teacher: Teacher, dcfg: DistillConfig = Disti
                         teacher_frames=frame_stack.push(ts.teacher_frames, t_frame, env_state.done))
         return ts, k_upd, due, out
 
-    def update_round(agent, buffer, key, step):
-        counts = replay.start_counts(buffer)  # the buffer is fixed during the round
-
-        def one(agent, k):
-            k_sample, k_update = jax.random.split(k)
-            return drqv2.update_bc(agent, replay.sample(buffer, k_sample, agent_cfg.batch_size, counts), k_update)
-        return jax.lax.scan(one, agent, jax.random.split(key, updates_per_iter))
-
-    def skipped_round():
-        return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
-
-    def _round_shapes():
-        ts = jax.eval_shape(init, jax.random.key(0))
-        return jax.eval_shape(lambda a, b, k, s: update_round(a, b, k, s)[1], ts.agent, ts.buffer,
-                              jax.random.key(0), ts.step)
-
-    metric_shapes = _round_shapes()
-
     def summarize(out: dict) -> dict:
         summary = summarize_chunk(out, updates_per_iter)
         summary["teacher_share"] = jnp.mean(out["teacher_share"])
@@ -197,20 +175,9 @@ def make_distill(cfg: TrainConfig, teacher: Teacher, dcfg: DistillConfig = Disti
         summary["student_gap"] = jnp.sum(out["student_gap_sum"]) / jnp.maximum(measured, 1.0)
         return summary
 
-    def iteration(ts: DistillState, _):
-        ts, k_upd, due, out = collect(ts)
-        agent, upd = jax.lax.cond(due, lambda: update_round(ts.agent, ts.buffer, k_upd, ts.step),
-                                  lambda: (ts.agent, skipped_round()))
-        return ts.replace(agent=agent), round_record(out, due, upd)
-
-    def train_chunk(ts: DistillState):
-        ts, out = jax.lax.scan(iteration, ts, None, length=cfg.chunk_steps)
-        return ts, summarize(out)
-
-    parts = LoopParts(collect=collect, update_round=update_round, skipped_round=skipped_round, summarize=summarize)
-    return Trainer(config=cfg, env=env, init=jax.jit(init), train_chunk=jax.jit(train_chunk, donate_argnums=0),
-                   evaluate=evaluation(cfg), iterations_per_chunk=cfg.chunk_steps, eval_env=eval_env(cfg),
-                   parts=parts)
+    # Cloning leaves the critic alone and has no schedule: the agent step is not used.
+    return assemble(cfg, env, init, collect, lambda agent, batch, key, step: drqv2.update_bc(agent, batch, key),
+                    summarize)
 
 
 def teacher_labels(teacher: Teacher, frames: dict) -> jax.Array:

@@ -39,7 +39,7 @@ from gymnasium.vector.utils import batch_space
 
 import vtjax
 from vtjax import envs as envs_lib
-from vtjax._checks import is_int
+from vtjax._checks import check_positive_int, is_int
 
 OUTPUTS: tuple[str, ...] = ("numpy", "torch")
 RENDER_MODES: tuple[str, ...] = ("rgb_array",)
@@ -157,11 +157,10 @@ class VtjaxVectorEnv(VectorEnv):
                  horizon: int = 500, camera: str = "agentview", render_mode: str | None = None,
                  render_size: int | None = None, render_camera: str | None = None, output: str = "numpy",
                  **task_kwargs):
-        if not is_int(num_envs, 1):
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        check_positive_int(num_envs, "num_envs")
         _check_options(render_mode, output, render_size)
-        if render_camera is not None and render_camera not in envs_lib.CAMERAS:
-            raise ValueError(f"unknown render_camera {render_camera!r}; valid cameras: {', '.join(envs_lib.CAMERAS)}")
+        if render_camera is not None:
+            envs_lib.check_camera(render_camera, "render_camera")
         self.env, self._reset_fn, self._step_fn = _programs(task, sensors, dr, horizon, image_size, camera,
                                                             task_kwargs, batched=True)
         self.num_envs = num_envs
@@ -272,8 +271,8 @@ class VtjaxEnv(gym.Env):
                  camera: str = "agentview", render_mode: str | None = None, render_size: int | None = None,
                  render_camera: str | None = None, **task_kwargs):
         _check_options(render_mode, "numpy", render_size)
-        if render_camera is not None and render_camera not in envs_lib.CAMERAS:
-            raise ValueError(f"unknown render_camera {render_camera!r}; valid cameras: {', '.join(envs_lib.CAMERAS)}")
+        if render_camera is not None:
+            envs_lib.check_camera(render_camera, "render_camera")
         self.env, self._reset_fn, self._step_fn = _programs(task, sensors, dr, horizon, image_size, camera,
                                                             task_kwargs, batched=False)
         self.render_mode = render_mode

@@ -36,17 +36,19 @@ from tqdm import tqdm
 from vtjax import checkpoint as ckpt
 from vtjax import train as train_lib
 from vtjax.agents import drqv2
-from vtjax.cli import UsageError, write_json
+from vtjax.cli import write_json
+from vtjax.errors import RunError
 from vtjax.config import TrainConfig
 from vtjax.guards import NonFinite, StopFlag, Stopped, first_nonfinite
-from vtjax.memory import available_memory, check_memory, gb, nbytes
+from vtjax.memory import check_memory, gb, nbytes
 from vtjax.metrics import (Metrics, eval_summary, evaluation_record, summary_row, tb_status, tensorboard_writer,
                            write_row)
 from vtjax.policy import save_policy
-from vtjax.runfolders import EVAL_FILE, PROTOCOL_DR, PROTOCOL_FILE, VIDEO_DIR, seed_dir
-from vtjax.runrecord import (RunFolderExists, RunOptions, check_new_folder, check_resume, checkpoint_steps, finished,
-                             new_record, now, options_record, read_resume_record, versions)
-from vtjax.train import episode_keys, evaluation, seed_slice, stack_seeds
+from vtjax.runfolders import EVAL_FILE, PROTOCOL_FILE, VIDEO_DIR, seed_dir
+from vtjax.paper import PROTOCOL_DR
+from vtjax.runrecord import (RunOptions, check_new_folder, checkpoint_steps, finished, new_record, now, options_record,
+                             versions)
+from vtjax.train import episode_keys, seed_slice, stack_seeds
 
 
 def log(message: str) -> None:
@@ -129,9 +131,10 @@ def cpu_notice(cfg: TrainConfig, backend: str | None = None) -> str | None:
 PROTOCOL_KEY = 10**9  # a seed's protocol episodes: fold_in(key(seed), PROTOCOL_KEY)
 
 
-def evaluate_protocols(trainer, agent, key, episodes: int) -> dict:
+def evaluate_protocols(trainer, agent, key, episodes: int, evaluation: Callable = train_lib.evaluation) -> dict:
     """`agent` under Same, DR Dynamics and DR Visual, `episodes` each: per protocol the
-    `evaluation_record` of its episodes (what protocol.json holds)."""
+    `evaluation_record` of its episodes (what protocol.json holds). `evaluation(cfg, dr,
+    episodes)` gives each protocol's program (`vtjax.train.evaluation`)."""
     out = {}
     for name, dr in PROTOCOL_DR.items():
         t0 = time.perf_counter()
@@ -159,10 +162,12 @@ def write_videos(agent, trainer, eval_key, count: int, run_dir: pathlib.Path, st
 
 
 class Builders(NamedTuple):
-    """How `run` builds its programs: a trainer of a config, and a program of several seeds of it."""
+    """How `run` builds its programs: a trainer of a config, a program of several seeds of it,
+    and the protocols' evaluation programs."""
 
     make_train: Callable = train_lib.make_train
     make_multi_seed: Callable = train_lib.make_multi_seed
+    evaluation: Callable = train_lib.evaluation  # (cfg, dr, episodes) -> jit of (agent, key) -> episodes
 
 
 class _Group:
@@ -171,8 +176,9 @@ class _Group:
     metrics files and TensorBoard writer."""
 
     def __init__(self, trainer, cfg: TrainConfig, run_dirs: dict, opts: RunOptions, multi, position: str,
-                 stop: StopFlag):
+                 stop: StopFlag, evaluation: Callable):
         self.trainer, self.cfg, self.run_dirs, self.opts, self.multi = trainer, cfg, run_dirs, opts, multi
+        self.evaluation = evaluation
         self.seeds, self.one, self.position, self.stop = list(run_dirs), multi is None, position, stop
         self.t_start, self.wall0 = time.perf_counter(), 0.0
         self.keys = {s: jax.random.split(jax.random.key(s)) for s in self.seeds}  # (init, eval) per seed
@@ -389,7 +395,7 @@ class _Group:
         agent = self.seed_state(j).agent
         policy = drqv2.policy_only(agent) if isinstance(agent, drqv2.AgentState) else agent
         protocol = evaluate_protocols(self.trainer, policy, jax.random.fold_in(jax.random.key(s), PROTOCOL_KEY),
-                                      self.opts.protocol_episodes)
+                                      self.opts.protocol_episodes, self.evaluation)
         protocol.update(step=self.step, seed=s, wall_s=round(time.perf_counter() - t0, 1))
         write_json(self.run_dirs[s] / PROTOCOL_FILE, protocol)
         log(f"{self.label[s]}protocols of the final agent: " + ", ".join(
@@ -397,7 +403,8 @@ class _Group:
 
 
 def train_run(trainer, cfg: TrainConfig, run_dirs: dict, opts: RunOptions, resume: dict, multi=None,
-              position: str = "", on_start=lambda seed: None, template=None, stop: StopFlag | None = None) -> dict:
+              position: str = "", on_start=lambda seed: None, template=None, stop: StopFlag | None = None,
+              evaluation: Callable = train_lib.evaluation) -> dict:
     """Trains the seeds of `run_dirs` ({seed: run folder}) to cfg.steps, together, and returns
     {seed: final evaluation (eval.json)}.
 
@@ -417,11 +424,11 @@ def train_run(trainer, cfg: TrainConfig, run_dirs: dict, opts: RunOptions, resum
     checkpoints but the one a signal asks for. With `opts.videos` > 0, the first `opts.videos`
     episodes of each seed's final evaluation are replayed in the trainer's evaluation env and
     written to its videos/; with `opts.protocol_episodes` > 0, each seed's final agent is
-    evaluated under every protocol (protocol.json).
+    evaluated under every protocol (protocol.json), by `evaluation`'s programs.
     """
     if (multi is None) != (len(run_dirs) == 1) or (multi is not None and multi.seeds != len(run_dirs)):
         raise ValueError(f"{len(run_dirs)} seeds need a multi-seed program of as many seeds, got {multi}")
-    group = _Group(trainer, cfg, run_dirs, opts, multi, position, stop or StopFlag())
+    group = _Group(trainer, cfg, run_dirs, opts, multi, position, stop or StopFlag(), evaluation)
     group.restore(resume, template, on_start)
     group.compile()
     try:
@@ -501,7 +508,7 @@ def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None
     resume (`read_resume_record` + `check_resume`): seeds with a checkpoint continue from it,
     seeds that reached cfg.steps are skipped, and seeds that stopped at different steps train
     each such group in turn. A config that cannot be built raises `vtjax.config.ConfigError`,
-    and a train state that cannot fit the device UsageError, before anything is written; no
+    and a train state that cannot fit the device RunError, before anything is written; no
     run-folder file is written until the first seed's state is ready. A signal (`stop`) raises
     Stopped after saving. `builders` makes the trainer and the multi-seed program (default:
     `vtjax.train`'s). `extra`: more fields of a new run's config.json (a student's "distill"
@@ -514,7 +521,7 @@ def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None
     opts = opts or RunOptions(checkpoint_every=cfg.eval_every, keep=3, command=[])
     stop = stop or StopFlag()
     if opts.videos > cfg.eval_episodes:
-        raise UsageError(f"videos ({opts.videos}) must be at most eval_episodes ({cfg.eval_episodes}): only the "
+        raise RunError(f"videos ({opts.videos}) must be at most eval_episodes ({cfg.eval_episodes}): only the "
                          "final evaluation's episodes are recorded")
     trainer, template, mem, build_s = _build(cfg, out, opts, builders)
     if notice:
@@ -562,9 +569,10 @@ def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None
             try:
                 finals.update(train_run(trainer, cfg, {s: folder_of[s] for s in group}, opts,
                                         resume={s: resumed[s] for s in group}, multi=multi, position=position,
-                                        on_start=on_start, template=template, stop=stop))
+                                        on_start=on_start, template=template, stop=stop,
+                                        evaluation=builders.evaluation))
             except ckpt.CheckpointError as e:
-                raise UsageError(f"cannot resume: {e}") from None
+                raise RunError(f"cannot resume: {e}") from None
     except Stopped as e:
         e.out, e.written = out, top_written
         raise
@@ -573,7 +581,5 @@ def run(cfg: TrainConfig, out: pathlib.Path, seeds=None, opts: RunOptions | None
     return finals
 
 
-__all__ = ["Builders", "Metrics", "NonFinite", "RunFolderExists", "RunOptions", "StopFlag", "Stopped",
-           "available_memory", "check_memory", "check_new_folder", "check_resume", "compile_all", "cpu_notice", "eta",
-           "evaluate_protocols", "evaluation_record", "format_s", "log", "nbytes", "read_resume_record", "run",
-           "train_run", "write_videos"]
+__all__ = ["Builders", "compile_all", "cpu_notice", "eta", "evaluate_protocols", "format_s", "log", "run", "train_run",
+           "write_videos"]

@@ -1,7 +1,7 @@
 """Whether a run's train state fits the device, known before anything is allocated.
 
     template = jax.eval_shape(trainer.init, key)
-    est = check_memory(template, cfg)                  # UsageError if the replay cannot fit
+    est = check_memory(template, cfg)                  # RunError if the replay cannot fit
     gb(est["state"]), est["available"], est["source"]
 """
 
@@ -15,7 +15,7 @@ import numpy as np
 
 from vtjax.agents import replay as replay_lib
 from vtjax.checkpoint import abstract
-from vtjax.cli import UsageError
+from vtjax.errors import RunError
 from vtjax.config import TrainConfig
 
 
@@ -49,7 +49,7 @@ def gb(n: float) -> str:
 
 
 def check_memory(template, cfg: TrainConfig, device=None) -> dict:
-    """UsageError when the train state (replay first) cannot fit the device, before anything
+    """RunError when the train state (replay first) cannot fit the device, before anything
     is allocated; returns the estimate {"state", "replay", "per_transition", "capacity",
     "eval", "available", "source"}.
 
@@ -76,13 +76,13 @@ def check_memory(template, cfg: TrainConfig, device=None) -> dict:
         if est["per_transition"]:
             rest = needed - est["replay"]
             fit = max(0, (available - rest) // est["per_transition"])
-            raise UsageError(
+            raise RunError(
                 f"the replay does not fit in memory: it needs {est['replay']:,} bytes ({gb(est['replay'])}: "
                 f"{est['per_transition']:,} bytes per transition x {est['capacity']:,} transitions, "
                 f"replay_capacity={cfg.agent.replay_capacity}), {needed:,} bytes ({gb(needed)}) with the rest of the "
                 f"train state and evaluation, but {available:,} bytes ({gb(available)}) are available in {source}; "
                 f"lower agent.replay_capacity (about {fit:,} fit) or image_size")
-        raise UsageError(f"the train state does not fit in memory: it needs {needed:,} bytes ({gb(needed)}), but "
+        raise RunError(f"the train state does not fit in memory: it needs {needed:,} bytes ({gb(needed)}), but "
                          f"{available:,} bytes ({gb(available)}) are available in {source}")
     return est
 

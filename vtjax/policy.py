@@ -12,7 +12,6 @@ Failures to find or read either raise `vtjax.checkpoint.CheckpointError`, naming
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import pathlib
@@ -24,10 +23,10 @@ import jax
 import numpy as np
 
 from vtjax.agents.drqv2 import policy_only
-from vtjax.checkpoint import CheckpointError, Checkpoints, leaf_name, read_run_config
-from vtjax.config import from_dict
+from vtjax.checkpoint import CheckpointError, Checkpoints, leaf_name
 from vtjax.distill import Teacher
-from vtjax.runfolders import CHECKPOINT_DIR, CONFIG_FILE, EVAL_FILE, POLICY_FILE, seed_dir
+from vtjax.runfolders import CHECKPOINT_DIR, EVAL_FILE, POLICY_FILE, best_seed, seed_dir
+from vtjax.runrecord import read_record
 from vtjax.train import make_train
 
 
@@ -48,18 +47,11 @@ def load_agent(run_dir: str | pathlib.Path, step: int | None = None, seed: int |
     Only the agent is read, not the replay.
     """
     run_dir = pathlib.Path(run_dir)
-    data = read_run_config(run_dir)
-    try:
-        cfg = from_dict(data["config"])
-    except (ValueError, TypeError) as e:
-        raise CheckpointError(f"{run_dir / CONFIG_FILE}: {e}") from None
-    seeds = data.get("seeds") or [cfg.seed]
-    if seed is None and len(seeds) > 1:
-        raise CheckpointError(f"{run_dir} holds seeds {seeds}; pass seed= one of them")
-    seed = seeds[0] if seed is None else seed
-    if seed not in seeds:
-        raise CheckpointError(f"{run_dir} has no seed {seed}; its seeds: {seeds}")
-    cfg = dataclasses.replace(cfg, seed=seed)
+    rec = read_record(run_dir)
+    if seed is None and len(rec.seeds) > 1:
+        raise CheckpointError(f"{run_dir} holds seeds {list(rec.seeds)}; pass seed= one of them")
+    seed = rec.seeds[0] if seed is None else seed
+    cfg = rec.seed_config(seed)
     trainer = make_train(cfg)
     template = jax.eval_shape(trainer.init, jax.random.key(cfg.seed)).agent
     with Checkpoints(seed_dir(run_dir, seed) / CHECKPOINT_DIR, create=False) as ckpts:
@@ -117,43 +109,33 @@ def load_policy(path: str | pathlib.Path, template_agent) -> tuple[Any, int]:
     return template.replace(params=params), step
 
 
-def _final_score(run_dir: pathlib.Path, seed: int) -> tuple[float, float] | None:
-    """(success rate, mean return) of a seed's final evaluation (its eval.json), None if unreadable."""
+def _final_return(run_dir: pathlib.Path, seed: int) -> float | None:
+    """The mean return of a seed's final evaluation (its eval.json), None if unreadable."""
     try:
-        final = json.loads((seed_dir(run_dir, seed) / EVAL_FILE).read_text())
-        return float(final["success_rate"]), float(final["return_mean"])
+        return float(json.loads((seed_dir(run_dir, seed) / EVAL_FILE).read_text())["return_mean"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
 
 
 def load_teacher(run_dir: str | pathlib.Path, seed: int | None = None) -> tuple[Teacher, dict]:
     """A distillation teacher from a run folder: its config and the policy.npz of `seed` (default:
-    the seed with the best final evaluation, success first, then return), with the record
+    the seed with the best final evaluation return, `runfolders.best_seed`), with the record
     a student's config.json keeps of it: {"run", "seed", "step", "policy_sha256", "config"}.
 
     CheckpointError, naming the file, when the folder, its config.json or the policy file is
     missing or damaged, or `seed` is not one of its seeds.
     """
     run_dir = pathlib.Path(run_dir)
-    data = read_run_config(run_dir)
-    try:
-        cfg = from_dict(data["config"])
-    except (ValueError, TypeError, KeyError) as e:
-        raise CheckpointError(f"{run_dir / CONFIG_FILE}: {e}") from None
-    seeds = data.get("seeds") or [cfg.seed]
-    if not isinstance(seeds, list) or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
-        raise CheckpointError(f"{run_dir / CONFIG_FILE}: \"seeds\" must be a list of integers, got {seeds!r}")
+    rec = read_record(run_dir)
     if seed is None:
-        scored = [(score, s) for s in seeds if (score := _final_score(run_dir, s)) is not None]
-        seed = max(scored)[1] if scored else seeds[0]
-    elif seed not in seeds:
-        raise CheckpointError(f"{run_dir} has no seed {seed}; its seeds: {seeds}")
-    cfg = dataclasses.replace(cfg, seed=seed)
+        means = {s: score for s in rec.seeds if (score := _final_return(run_dir, s)) is not None}
+        seed = best_seed(means) if means else rec.seeds[0]
+    cfg = rec.seed_config(seed)
     path = seed_dir(run_dir, seed) / POLICY_FILE
     template = jax.eval_shape(make_train(cfg).init, jax.random.key(0)).agent
     agent, step = load_policy(path, template)
     record = {"run": str(run_dir), "seed": seed, "step": step,
-              "policy_sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "config": data["config"]}
+              "policy_sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "config": rec.data["config"]}
     return Teacher(config=cfg, agent=agent), record
 
 

@@ -4,8 +4,9 @@ built; and what each seed folder holds already (its checkpoints, whether it fini
 
     check_new_folder(out)                              # RunFolderExists if it holds files
     record = new_record(cfg, seeds, opts, preset, tb_status())
-    record = read_resume_record(out)                   # a resume: UsageError if unusable
+    record = read_resume_record(out)                   # a resume: RunError if unusable
     seeds = check_resume(out, record, cfg)
+    rec = read_record(run_dir)                         # config and seeds, for any reader
 """
 
 from __future__ import annotations
@@ -18,14 +19,15 @@ import os
 import pathlib
 import platform
 import subprocess
+from typing import NamedTuple
 
 import jax
 
 from vtjax._checks import is_int
 from vtjax.checkpoint import CheckpointError, Checkpoints, read_run_config
-from vtjax.cli import UsageError
-from vtjax.config import INT32_MAX, TrainConfig, from_dict, to_dict
-from vtjax.runfolders import CHECKPOINT_DIR, CONFIG_FILE, EVAL_FILE, seed_dir
+from vtjax.errors import RunError
+from vtjax.config import INT32_MAX, TrainConfig, from_dict, to_dict, validate
+from vtjax.runfolders import CHECKPOINT_DIR, CONFIG_FILE, EVAL_FILE, record_seeds, seed_dir
 from vtjax.train import MULTI_SEED_LAYOUTS
 
 
@@ -108,13 +110,13 @@ def new_record(cfg: TrainConfig, seeds, opts: RunOptions, preset: str | None, tb
             "command": opts.command, "created": now(), "resumed": []}
 
 
-class RunFolderExists(UsageError):
+class RunFolderExists(RunError):
     """The folder a new run was to write holds files already: each caller names its own way out
     (run.py: --resume or another --out)."""
 
 
 def check_new_folder(out: pathlib.Path) -> None:
-    """UsageError unless `out` can become a new run folder (absent or an empty folder, under a
+    """RunError unless `out` can become a new run folder (absent or an empty folder, under a
     writable folder); RunFolderExists if it holds files."""
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise RunFolderExists(f"run folder {out} already exists and is not empty")
@@ -122,35 +124,59 @@ def check_new_folder(out: pathlib.Path) -> None:
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir():
-        raise UsageError(f"run folder {out}: {parent} is a file, not a folder")
+        raise RunError(f"run folder {out}: {parent} is a file, not a folder")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise UsageError(f"run folder {out}: cannot create folders in {parent} (permission denied)")
+        raise RunError(f"run folder {out}: cannot create folders in {parent} (permission denied)")
+
+
+class RunRecord(NamedTuple):
+    """A run folder's config.json, read and checked once (`read_record`)."""
+
+    path: pathlib.Path  # the run folder
+    data: dict  # the parsed config.json
+    config: TrainConfig  # its "config", validated
+    seeds: tuple[int, ...]  # its seeds (`runfolders.record_seeds`)
+
+    def seed_config(self, seed: int) -> TrainConfig:
+        """The config of one of the run's seeds; CheckpointError for a seed the run does not have."""
+        if seed not in self.seeds:
+            raise CheckpointError(f"{self.path} has no seed {seed}; its seeds: {list(self.seeds)}")
+        return dataclasses.replace(self.config, seed=seed)
+
+
+def read_record(run_dir: str | pathlib.Path) -> RunRecord:
+    """The record of the run in `run_dir`: the one reader of config.json behind resume,
+    `vtjax.policy.load_agent` / `load_teacher` and experiments/evaluate.py. CheckpointError,
+    naming the file, when the folder or its config.json is missing or unreadable, its config
+    does not validate, or its seeds break `runfolders.record_seeds`' rule."""
+    run_dir = pathlib.Path(run_dir)
+    data = read_run_config(run_dir)
+    try:
+        cfg = from_dict(data["config"])
+        validate(cfg)
+        seeds = record_seeds(data)
+    except (ValueError, TypeError) as e:
+        raise CheckpointError(f"{run_dir / CONFIG_FILE}: {e}") from None
+    return RunRecord(path=run_dir, data=data, config=cfg, seeds=seeds)
 
 
 def read_resume_record(out: pathlib.Path) -> dict:
-    """The config.json record of the run in `out`, its fields and config checked; UsageError if unusable."""
+    """The config.json record of the run in `out`, its fields and config checked; RunError if unusable."""
     try:
-        record = read_run_config(out)
+        record = read_record(out).data
     except CheckpointError as e:
-        raise UsageError(f"cannot resume: {e}") from None
+        raise RunError(f"cannot resume: {e}") from None
     where = f"cannot resume: {out / CONFIG_FILE}"
-    seeds = record.get("seeds")
-    if seeds is not None and (not isinstance(seeds, list) or not seeds
-                              or not all(is_int(s, 0, INT32_MAX) for s in seeds) or len(set(seeds)) != len(seeds)):
-        raise UsageError(f"{where}: \"seeds\" must be a list of distinct non-negative integers, got {seeds!r}")
     for key, low, what in (("checkpoint_every", 0, "non-negative"), ("keep_checkpoints", 1, "positive"),
                            ("videos", 0, "non-negative"), ("protocol_episodes", 0, "non-negative")):
         value = record.get(key)
         if value is not None and not is_int(value, low, INT32_MAX):
-            raise UsageError(f"{where}: \"{key}\" must be a {what} integer, got {value!r}")
+            raise RunError(f"{where}: \"{key}\" must be a {what} integer, got {value!r}")
     layout = record.get("seed_layout")
     if layout is not None and layout not in MULTI_SEED_LAYOUTS:
-        raise UsageError(f"{where}: \"seed_layout\" must be one of {', '.join(MULTI_SEED_LAYOUTS)}, got {layout!r}")
+        raise RunError(f"{where}: \"seed_layout\" must be one of {', '.join(MULTI_SEED_LAYOUTS)}, got {layout!r}")
     if not isinstance(record.get("resumed", []), list):
-        raise UsageError(f"{where}: \"resumed\" must be a list, got {record['resumed']!r}")
-    if "agent" in record["config"] and not isinstance(record["config"]["agent"], dict):
-        raise UsageError(f"{where}: \"config\".\"agent\" must be an object, got {record['config']['agent']!r}")
-    _saved_config(out, record)
+        raise RunError(f"{where}: \"resumed\" must be a list, got {record['resumed']!r}")
     return record
 
 
@@ -158,13 +184,13 @@ def _saved_config(out: pathlib.Path, record: dict) -> TrainConfig:
     try:
         return from_dict(record["config"])
     except (ValueError, TypeError) as e:
-        raise UsageError(f"cannot resume: {out / CONFIG_FILE}: {e}") from None
+        raise RunError(f"cannot resume: {out / CONFIG_FILE}: {e}") from None
 
 
 def check_resume(out: pathlib.Path, record: dict, cfg: TrainConfig, seeds=None) -> tuple[int, ...]:
     """The seeds of the run in `out` (its `record`), after checking that `cfg` (and `seeds`, if
     given) continue it: only agent.num_train_steps may differ from the saved config, and some
-    seed folder must hold a complete checkpoint of its own seed. UsageError otherwise. Reads
+    seed folder must hold a complete checkpoint of its own seed. RunError otherwise. Reads
     only config.json and each checkpoint's metadata."""
     saved_cfg = _saved_config(out, record)
     changed = [f"{f.name}: {getattr(saved_cfg, f.name)!r} -> {getattr(cfg, f.name)!r}"
@@ -175,12 +201,12 @@ def check_resume(out: pathlib.Path, record: dict, cfg: TrainConfig, seeds=None) 
                 if f.name not in RESUMABLE and getattr(cfg.agent, f.name) != getattr(saved_cfg.agent, f.name)]
     saved_seeds = tuple(record.get("seeds") or (saved_cfg.seed,))
     if saved_cfg.seed != saved_seeds[0]:
-        raise UsageError(f"cannot resume: {out / CONFIG_FILE} is inconsistent: its config's seed is "
+        raise RunError(f"cannot resume: {out / CONFIG_FILE} is inconsistent: its config's seed is "
                          f"{saved_cfg.seed}, its seeds {list(saved_seeds)} (the config's seed is the first)")
     if seeds is not None and tuple(seeds) != saved_seeds:
         changed.append(f"seeds: {list(saved_seeds)} -> {list(seeds)}")
     if changed:
-        raise UsageError(f"a resume continues {out} with its saved config; only agent.num_train_steps (the steps) "
+        raise RunError(f"a resume continues {out} with its saved config; only agent.num_train_steps (the steps) "
                          f"may change, but these differ: {'; '.join(changed)}")
     dirs = [seed_dir(out, s) for s in saved_seeds]
     fresh = (f"the run stopped before its first checkpoint, so there is nothing to resume: start it again with "
@@ -189,26 +215,26 @@ def check_resume(out: pathlib.Path, record: dict, cfg: TrainConfig, seeds=None) 
     for seed, d in zip(saved_seeds, dirs):
         if not (d / CHECKPOINT_DIR).is_dir():
             if len(dirs) == 1:
-                raise UsageError(f"cannot resume: no checkpoint in {d / CHECKPOINT_DIR}; {fresh}")
+                raise RunError(f"cannot resume: no checkpoint in {d / CHECKPOINT_DIR}; {fresh}")
             continue
         try:
             with Checkpoints(d / CHECKPOINT_DIR, create=False) as c:
                 if c.latest_step() is None:
                     if len(dirs) == 1:
-                        raise UsageError(f"cannot resume: no complete checkpoint in {c.directory}; {fresh}")
+                        raise RunError(f"cannot resume: no complete checkpoint in {c.directory}; {fresh}")
                     continue
                 meta = c.check()
                 if meta.get("seed", seed) != seed:
-                    raise UsageError(f"cannot resume: the checkpoint in {c.directory} is of seed {meta.get('seed')!r}, "
+                    raise RunError(f"cannot resume: the checkpoint in {c.directory} is of seed {meta.get('seed')!r}, "
                                      f"the folder's seed is {seed}")
                 any_ckpt = True
         except CheckpointError as e:
-            raise UsageError(f"cannot resume: {e}") from None
+            raise RunError(f"cannot resume: {e}") from None
     if not any_ckpt:
-        raise UsageError(f"cannot resume: no checkpoint in any seed folder of {out}; {fresh}")
+        raise RunError(f"cannot resume: no checkpoint in any seed folder of {out}; {fresh}")
     return saved_seeds
 
 
-__all__ = ["PACKAGES", "RESUMABLE", "RunFolderExists", "RunOptions", "check_new_folder", "check_resume",
+__all__ = ["PACKAGES", "RESUMABLE", "RunFolderExists", "RunOptions", "RunRecord", "read_record", "check_new_folder", "check_resume",
            "checkpoint_steps", "finished", "git_state", "new_record", "now", "options_record", "read_resume_record",
            "versions"]

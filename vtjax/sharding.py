@@ -53,7 +53,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from vtjax.train import evaluate_seeds, init_seeds, seed_map
-from vtjax._checks import is_int
+from vtjax._checks import check_positive_int
 
 AXES = ("seed", "env")
 # TrainState fields batched over the N training envs (leading axis N, after any seed axis).
@@ -172,8 +172,7 @@ def shard_seeds(trainer, seeds: int, mesh: Mesh | None = None,
     i equals ``trainer.init(keys[i])`` trained alone (up to float rounding where init and
     evaluate are batched over seeds).
     """
-    if not is_int(seeds, 1):
-        raise ValueError(f"seeds must be a positive integer, got {seeds!r}")
+    check_positive_int(seeds, "seeds")
     mesh = mesh or make_mesh(num_envs=1, seeds=seeds, devices=devices)
     if seeds % mesh.shape["seed"]:
         raise ValueError(f"seeds ({seeds}) must be a multiple of the mesh's seed axis ({mesh.shape['seed']})")

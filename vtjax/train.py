@@ -29,7 +29,7 @@ from flax import struct
 import vtjax
 from vtjax.agents import drqv2, frame_stack, replay
 from vtjax.agents.augment import camera_dropout
-from vtjax._checks import is_int
+from vtjax._checks import check_positive_int
 from vtjax.config import TrainConfig, validate
 
 
@@ -136,9 +136,7 @@ def _make_train(cfg: TrainConfig) -> Trainer:
     agent_cfg = cfg.agent
     env = make_env(cfg, dr=agent_cfg.train_dr)
     n = cfg.num_envs
-    every = agent_cfg.update_every_steps
-    updates_per_iter = max(1, n // every)
-    update_period = max(1, every // n)  # iterations between update rounds when n < every
+    _, update_period = update_schedule(cfg)
     drops_camera = agent_cfg.camera_dropout > 0 and "camera" in cfg.sensors
 
     drop_camera = functools.partial(_drop_camera, p=agent_cfg.camera_dropout)
@@ -160,17 +158,6 @@ def _make_train(cfg: TrainConfig) -> Trainer:
         return TrainState(agent=agent, buffer=buffer, env_state=env_state,
                           frames=frame_stack.init(frame, agent_cfg.frame_stack), key=key,
                           step=jnp.zeros((), jnp.int32), iteration=jnp.zeros((), jnp.int32))
-
-    def update_round(agent, buffer, key, step):
-        counts = replay.start_counts(buffer)  # the buffer is fixed during the round
-
-        def one(carry, k):
-            agent = carry
-            k_sample, k_update = jax.random.split(k)
-            batch = replay.sample(buffer, k_sample, agent_cfg.batch_size, counts)
-            agent, metrics = drqv2.update(agent, batch, k_update, step)
-            return agent, metrics
-        return jax.lax.scan(one, agent, jax.random.split(key, updates_per_iter))
 
     def collect(ts: TrainState) -> tuple[TrainState, jax.Array, jax.Array, dict]:
         """One step of every env, into the replay; returns the state, the update round's key,
@@ -195,34 +182,63 @@ def _make_train(cfg: TrainConfig) -> Trainer:
                         iteration=ts.iteration + 1)
         return ts, k_upd, due, out
 
+    return assemble(cfg, env, init, collect, drqv2.update)
+
+
+def update_schedule(cfg: TrainConfig) -> tuple[int, int]:
+    """(updates per update round, iterations between rounds) of `cfg`'s update-to-data ratio:
+    one update per agent.update_every_steps agent steps, N agent steps per iteration."""
+    n, every = cfg.num_envs, cfg.agent.update_every_steps
+    return max(1, n // every), max(1, every // n)
+
+
+def assemble(cfg: TrainConfig, env, init: Callable, collect: Callable, update: Callable,
+             summarize: Callable | None = None) -> Trainer:
+    """A Trainer from its collection step and its update.
+
+    `collect(ts) -> (ts, round key, due, metrics)` steps the envs into `ts.buffer`;
+    `update(agent, batch, key, step) -> (agent, metrics)` is one gradient step on a replay batch.
+    Each iteration collects, then runs an update round when due (`update_schedule`); a chunk is
+    `cfg.chunk_steps` iterations in one `lax.scan`, summarised by `summarize` (default:
+    `summarize_chunk`). The RL trainer and the distillation trainer differ only in these parts.
+    """
+    updates_per_iter, _ = update_schedule(cfg)
+    batch_size = cfg.agent.batch_size
+
+    def update_round(agent, buffer, key, step):
+        counts = replay.start_counts(buffer)  # the buffer is fixed during the round
+
+        def one(agent, k):
+            k_sample, k_update = jax.random.split(k)
+            return update(agent, replay.sample(buffer, k_sample, batch_size, counts), k_update, step)
+        return jax.lax.scan(one, agent, jax.random.split(key, updates_per_iter))
+
+    # Shapes of one update round's metrics, for the branch of lax.cond that skips updates.
+    state = jax.eval_shape(init, jax.random.key(0))
+    metric_shapes = jax.eval_shape(lambda a, b, k, s: update_round(a, b, k, s)[1], state.agent, state.buffer,
+                                   jax.random.key(0), state.step)
+
     def skipped_round():
         return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
 
-    def iteration(ts: TrainState, _):
+    if summarize is None:
+        summarize = functools.partial(summarize_chunk, updates_per_iter=updates_per_iter)
+
+    def iteration(ts, _):
         ts, k_upd, due, out = collect(ts)
         # A scalar predicate: the update round really is skipped during the seed frames.
         agent, upd = jax.lax.cond(due, lambda: update_round(ts.agent, ts.buffer, k_upd, ts.step),
                                   lambda: (ts.agent, skipped_round()))
         return ts.replace(agent=agent), round_record(out, due, upd)
 
-    # Shapes of one update round's metrics, for the branch of lax.cond that skips updates.
-    def _round_shapes():
-        ts = jax.eval_shape(init, jax.random.key(0))
-        return jax.eval_shape(lambda a, b, k, s: update_round(a, b, k, s)[1], ts.agent, ts.buffer,
-                              jax.random.key(0), ts.step)
-
-    metric_shapes = _round_shapes()
-    iters = cfg.chunk_steps
-
-    summarize = functools.partial(summarize_chunk, updates_per_iter=updates_per_iter)
-
-    def train_chunk(ts: TrainState) -> tuple[TrainState, dict]:
-        ts, out = jax.lax.scan(iteration, ts, None, length=iters)
+    def train_chunk(ts):
+        ts, out = jax.lax.scan(iteration, ts, None, length=cfg.chunk_steps)
         return ts, summarize(out)
 
     parts = LoopParts(collect=collect, update_round=update_round, skipped_round=skipped_round, summarize=summarize)
     return Trainer(config=cfg, env=env, init=jax.jit(init), train_chunk=jax.jit(train_chunk, donate_argnums=0),
-                   evaluate=evaluation(cfg), iterations_per_chunk=iters, eval_env=eval_env(cfg), parts=parts)
+                   evaluate=evaluation(cfg), iterations_per_chunk=cfg.chunk_steps, eval_env=eval_env(cfg),
+                   parts=parts)
 
 
 def step_metrics(env_state, frame: dict) -> dict:
@@ -280,8 +296,7 @@ def evaluate(agent: drqv2.AgentState, env, key: jax.Array, episodes: int, dr=Non
     tuple) evaluates under that randomisation instead of `env`'s own; `env` and `episodes`
     are static (wrap with `jax.jit(..., static_argnums=(1, 3))` or close over them).
     """
-    if not is_int(episodes, 1):
-        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    check_positive_int(episodes, "episodes")
     if dr is not None:
         env = env.with_dr(dr)
     state = jax.vmap(env.reset)(episode_keys(key, episodes))
@@ -375,8 +390,7 @@ def make_multi_seed(trainer: Trainer, seeds: int, layout: str = "chunks") -> Mul
     `evaluate` call the single-seed functions per seed (already compiled) and stack or split
     the results.
     """
-    if not is_int(seeds, 1):
-        raise ValueError(f"seeds must be a positive integer, got {seeds!r}")
+    check_positive_int(seeds, "seeds")
     if layout not in MULTI_SEED_LAYOUTS:
         raise ValueError(f"unknown multi-seed layout {layout!r}; valid: {', '.join(MULTI_SEED_LAYOUTS)}")
 

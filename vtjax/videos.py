@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vtjax._checks import check_positive_int
 from vtjax import render
 from vtjax.render import layout
 from vtjax.agents import drqv2, frame_stack
@@ -145,8 +146,7 @@ def write_gif(path: str | pathlib.Path, camera: np.ndarray, tactile: np.ndarray,
     """
     from PIL import Image, ImageDraw
 
-    if every < 1:
-        raise ValueError(f"every must be a positive integer, got {every!r}")
+    check_positive_int(every, "every")
     camera, tactile, returns = _episode(camera, tactile, reward)
     images = []
     for t in range(0, camera.shape[0], every):

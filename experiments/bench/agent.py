@@ -72,7 +72,8 @@ def describe_agent_input(spec: dict, frame_stack: int, fusion: str) -> str:
 
 def update_inputs(config_name: str, batch: int, size: int) -> tuple[dict, object, object, dict]:
     """(frame spec, agent config, a fresh agent state, a random batch) of an update benchmark."""
-    from vtjax.agents import drqv2, make_config
+    from vtjax.agents import drqv2
+    from vtjax.config import make_config
 
     variant, sensors = AGENT_CONFIGS[config_name]
     spec, action_size = frame_spec(AGENT_TASK, sensors, size)

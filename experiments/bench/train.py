@@ -21,8 +21,7 @@ def train_config(num_envs: int, size: int, batch_size: int, chunk_steps: int, ca
     would not fit a CPU's memory at 84 x 84) and seed frames cut to 4 steps per env, the
     fewest after which the replay holds a full n-step transition, so timed chunks all update.
     """
-    from vtjax.agents import make_config
-    from vtjax.train import TrainConfig
+    from vtjax.config import TrainConfig, make_config
 
     agent = make_config("mp_drqv2", batch_size=batch_size, replay_capacity=max(capacity, 64 * num_envs),
                         num_seed_frames=4 * num_envs)

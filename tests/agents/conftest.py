@@ -9,7 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vtjax.agents import drqv2, make_config
+from vtjax.agents import drqv2
+from vtjax.config import make_config
 
 TINY = 24
 BATCH = 8

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vtjax.agents import drqv2, make_config
+from vtjax.agents import drqv2
+from vtjax.config import make_config
 from vtjax.agents.networks import MultimodalEncoder
 
 from .conftest import ACTION_SIZE

@@ -8,7 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vtjax.agents import drqv2, make_config
+from vtjax.agents import drqv2
+from vtjax.config import make_config
 from vtjax.agents.networks import Encoder, encoder_output_size
 
 A = 7  # Panda OSC pose + gripper

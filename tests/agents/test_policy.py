@@ -11,8 +11,8 @@ import pytest
 import vtjax
 from vtjax import checkpoint as ckpt
 from vtjax import policy
-from vtjax.agents import drqv2, frame_stack, make_config
-from vtjax.config import from_dict, validate
+from vtjax.agents import drqv2, frame_stack
+from vtjax.config import from_dict, make_config, validate
 
 from .conftest import ACTION_SIZE, frame_spec, random_batch
 

@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vtjax.agents import drqv2, make_config, replay
-from vtjax.config import validate
+from vtjax.agents import drqv2, replay
+from vtjax.config import make_config, validate
 
 from .conftest import ACTION_SIZE
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from vtjax._checks import is_int
-from vtjax.config import DR_MODES, SENSORS, TASKS, ConfigError, check_image_size, check_sensors, check_task
+from vtjax._checks import check_positive_int
+from vtjax.config import DR_MODES, SENSORS, TASKS, ConfigError, check_image_size, check_sensors, check_task, split_names
 from vtjax.envs.base import Env, State
 from vtjax.envs.tasks import TASK_CLASSES
 from vtjax.envs.wrappers import Episodes, Wrapper
@@ -14,11 +14,17 @@ from vtjax.envs.wrappers import Episodes, Wrapper
 CAMERAS: tuple[str, ...] = ("agentview", "frontview")
 
 
+def check_camera(camera, what: str = "camera") -> None:
+    """ConfigError (a ValueError) unless `camera` is one of CAMERAS; `what` names the argument."""
+    if camera not in CAMERAS:
+        raise ConfigError(f"unknown {what} {camera!r}; valid cameras: {', '.join(CAMERAS)}")
+
+
 def _as_tuple(value: str | Iterable[str] | None, what: str) -> tuple[str, ...]:
     if value is None:
         return ()
     if isinstance(value, str):
-        value = [v for v in value.replace("+", ",").split(",") if v]
+        value = split_names(value)
     try:
         out = tuple(value)
     except TypeError:
@@ -50,14 +56,12 @@ def make(task: str, sensors: str | Iterable[str] = ("proprio",), dr: str | Itera
     for d in dr:
         if d not in DR_MODES:
             raise ConfigError(f"unknown domain randomisation {d!r}; valid: {', '.join(DR_MODES)} (or None)")
-    if not is_int(horizon, 1):
-        raise ConfigError(f"horizon must be a positive integer number of control steps, got {horizon!r}")
+    check_positive_int(horizon, "horizon", ConfigError, " number of control steps")
     check_image_size(image_size)
-    if camera not in CAMERAS:
-        raise ConfigError(f"unknown camera {camera!r}; valid cameras: {', '.join(CAMERAS)}")
+    check_camera(camera)
     ordered = tuple(s for s in SENSORS if s in sensors)
     return Episodes(TASK_CLASSES[task](sensors=ordered, dr=dr, horizon=horizon, image_size=image_size,
                                        camera=camera, **task_kwargs))
 
 
-__all__ = ["CAMERAS", "DR_MODES", "Env", "Episodes", "SENSORS", "State", "TASKS", "Wrapper", "make"]
+__all__ = ["CAMERAS", "DR_MODES", "Env", "Episodes", "SENSORS", "State", "TASKS", "Wrapper", "check_camera", "make"]

@@ -26,8 +26,13 @@ _OBJ = 'contype="4" conaffinity="3"'
 _OBJ_EE_ONLY = 'contype="4" conaffinity="2"'
 
 
-def _scene(name: str, end_effector: str, table_half: tuple[float, float], objects: str, assets: str = "",
+def scene_xml(name: str, end_effector: str, table_half: tuple[float, float], objects: str, assets: str = "",
            equality: str = "", extra_default: str = "") -> str:
+    """A task's scene as MJCF: the table, lights, cameras, the Panda with `end_effector` ("palm"
+    with its tactile pad, or "gripper" with a pad on each finger) and `objects` (MJCF bodies in
+    the world body), with `assets`, `equality` constraints and `extra_default` classes. Objects
+    that only the end-effector may touch use contype="4" conaffinity="2"; those that also rest
+    on the table contype="4" conaffinity="3"."""
     tx, ty = table_half
     cap = MAX_CONTACT_POINTS.get(name)
     custom = f'<custom><numeric name="max_contact_points" data="{cap}"/></custom>' if cap else ""
@@ -108,7 +113,7 @@ def tactile_reach_xml() -> str:
       <geom name="cylinder_collision" type="mesh" mesh="cylinder_hull" rgba="0 0 0 0" group="3" {_OBJ_EE_ONLY}/>
       {features}
     </body>"""
-    return _scene("tactile_reach", "palm", (0.4, 0.4), objects, assets)
+    return scene_xml("tactile_reach", "palm", (0.4, 0.4), objects, assets)
 
 
 # ---------------------------------------------------------------- Door
@@ -146,7 +151,7 @@ def door_xml() -> str:
       </body>
     </body>"""
     equality = '<equality><joint name="door_lock" joint1="hinge" polycoef="0 0 0 0 0"/></equality>'
-    return _scene("door", "palm", (0.4, 0.15), objects, equality=equality)
+    return scene_xml("door", "palm", (0.4, 0.15), objects, equality=equality)
 
 
 # ---------------------------------------------------------------- TactileLift
@@ -171,4 +176,4 @@ def tactile_lift_xml() -> str:
       <geom name="cube" type="box" size="{s} {s} {s}" rgba="0.8 0.15 0.15 1" friction="1 0.005 0.0001" density="1000" {_OBJ}/>
 {bumps}
     </body>"""
-    return _scene("tactile_lift", "gripper", (0.4, 0.4), objects)
+    return scene_xml("tactile_lift", "gripper", (0.4, 0.4), objects)

@@ -36,9 +36,9 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from vtjax.render.camera import VisualParams, default_visual_params
+from vtjax.render.camera import VisualParams
 
-__all__ = ["VisualDRConfig", "default_visual_params", "random_rotation", "randomize_visual"]
+__all__ = ["VisualDRConfig", "random_rotation", "randomize_visual"]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -8,9 +8,7 @@ creates it once) and is skipped without it.
 """
 
 import functools
-import importlib.util
 import math
-import pathlib
 import subprocess
 import sys
 
@@ -20,20 +18,9 @@ import pytest
 
 from vtjax.cli import UsageError
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+from .conftest import ROOT, load_script
 
-
-def _load():
-    if str(ROOT / "experiments") not in sys.path:  # its sibling import (hostmem)
-        sys.path.insert(0, str(ROOT / "experiments"))
-    spec = importlib.util.spec_from_file_location("vtjax_benchmark", ROOT / "experiments" / "benchmark.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-benchmark = _load()
+benchmark = load_script("benchmark")  # puts experiments/ on the path for its sibling imports
 from bench import agent, common, envs, report, robosuite, rounds  # noqa: E402  (experiments/ is on the path now)
 from bench import train as train_section  # noqa: E402
 TINY = ["--quick", "--no-write", "--use-cache", "--image-size", "16", "--seconds", "0"]
@@ -73,8 +60,7 @@ def test_agent_section_without_torch(monkeypatch):
 
 def test_torch_update_shapes():
     torch = pytest.importorskip("torch")
-    sys.path.insert(0, str(ROOT / "experiments"))
-    import torch_drqv2
+    import torch_drqv2  # experiments/ is on the path (load_script)
 
     agent = torch_drqv2.DrQV2({"camera": 9, "tactile": 3}, 84, 42, 6)
     assert agent.encoder.repr_dim == 2 * 39_200 + 42  # DrQ-v2's 32 x 35 x 35 per encoder
@@ -351,3 +337,21 @@ def test_rounds_without_robosuite_is_one_failed_row(monkeypatch, capsys):
     assert row["status"] == "failed" and "no network" in row["note"]
     with pytest.raises(ValueError, match="rounds differ: 2 against 3"):
         rounds.round_ratios([1.0, 2.0], [1.0, 2.0, 3.0])
+
+
+def test_a_run_writes_its_own_report_and_leaves_benchmarks_md_alone(tmp_path, monkeypatch, capsys):
+    import datetime
+
+    before = (ROOT / "BENCHMARKS.md").read_text()
+    text = "## Benchmark run: physics (cpu, 2026-12-22)\n\n| what | rate |"
+    monkeypatch.setattr(benchmark, "benchmark", lambda argv: ([], text))
+    out = tmp_path / "runs" / "r.md"
+    assert benchmark.main(["--only", "physics", "--report", str(out)]) == 0
+    assert out.read_text() == "# Benchmark run: physics (cpu, 2026-12-22)\n\n| what | rate |\n"
+    assert f"written to {out}" in capsys.readouterr().out
+    assert (ROOT / "BENCHMARKS.md").read_text() == before
+    day = datetime.date(2026, 12, 22)
+    first = benchmark.report_path(tmp_path, ["env", "rounds"], day)
+    assert first == tmp_path / "2026-12-22-env-rounds.md"
+    first.write_text("x")
+    assert benchmark.report_path(tmp_path, ["env", "rounds"], day) == tmp_path / "2026-12-22-env-rounds-2.md"
