@@ -460,4 +460,5 @@ def from_dict(d: dict) -> TrainConfig:
 __all__ = ["COMPUTE_DTYPES", "DEFAULT_SENSORS", "DR_MODES", "FUSIONS", "IMAGE_SENSORS", "INT32_MAX", "MAX_IMAGE_SIZE",
            "MIN_IMAGE_SIZE", "OBSERVATIONS", "SENSORS", "TASKS", "TRAIN_DR", "VARIANTS", "VECTOR_SENSORS",
            "AgentConfig", "ConfigError", "DistillConfig", "TrainConfig", "agent_from_dict", "distill_from_dict", "check_image_size", "check_sensors",
-           "check_task", "check_variant", "coerce", "field_types", "from_dict", "make_config", "parse_sensors", "split_names", "to_dict", "validate"]
+           "check_task", "check_variant", "coerce", "field_types", "from_dict", "make_config", "parse_sensors",
+           "split_names", "to_dict", "validate"]

@@ -23,6 +23,7 @@ import math
 import pathlib
 
 from vtjax._checks import is_int
+from vtjax.config import INT32_MAX
 from vtjax.paper import COLUMN_BY_KEY, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, VTP, column_of
 
 CONFIG_FILE, EVALUATION_FILE, EVAL_FILE = "config.json", "evaluation.json", "eval.json"
@@ -30,9 +31,6 @@ METRICS_CSV, METRICS_JSONL = "metrics.csv", "metrics.jsonl"  # one row per chunk
 CHECKPOINT_DIR, POLICY_FILE = "checkpoints", "policy.npz"  # vtjax.checkpoint writes both
 PROTOCOL_FILE = "protocol.json"  # a seed's final agent under each protocol (run.py --protocol-episodes)
 VIDEO_DIR = "videos"  # GIFs and mp4s: run.py's final evaluation, evaluate.py --videos
-SEED_MAX = 2**31 - 1  # seeds are int32 keys (vtjax.config.INT32_MAX)
-
-
 def record_seeds(data: dict) -> tuple[int, ...]:
     """The seeds of a parsed config.json: its "seeds" list, or the config's seed without one.
     ValueError unless they are distinct non-negative integers (the one rule every reader uses)."""
@@ -40,7 +38,7 @@ def record_seeds(data: dict) -> tuple[int, ...]:
     if seeds is None:
         seed = data["config"].get("seed", 0)
         seeds = [seed]
-    if (not isinstance(seeds, list) or not seeds or not all(is_int(s, 0, SEED_MAX) for s in seeds)
+    if (not isinstance(seeds, list) or not seeds or not all(is_int(s, 0, INT32_MAX) for s in seeds)
             or len(set(seeds)) != len(seeds)):
         raise ValueError(f"\"seeds\" must be a non-empty list of distinct non-negative integers, got {seeds!r}")
     return tuple(seeds)

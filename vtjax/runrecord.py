@@ -235,6 +235,6 @@ def check_resume(out: pathlib.Path, record: dict, cfg: TrainConfig, seeds=None) 
     return saved_seeds
 
 
-__all__ = ["PACKAGES", "RESUMABLE", "RunFolderExists", "RunOptions", "RunRecord", "read_record", "check_new_folder", "check_resume",
-           "checkpoint_steps", "finished", "git_state", "new_record", "now", "options_record", "read_resume_record",
-           "versions"]
+__all__ = ["PACKAGES", "RESUMABLE", "RunFolderExists", "RunOptions", "RunRecord", "check_new_folder", "check_resume",
+           "checkpoint_steps", "finished", "git_state", "new_record", "now", "options_record", "read_record",
+           "read_resume_record", "versions"]

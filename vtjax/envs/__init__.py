@@ -6,7 +6,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 from vtjax._checks import check_positive_int
-from vtjax.config import DR_MODES, SENSORS, TASKS, ConfigError, check_image_size, check_sensors, check_task, split_names
+from vtjax.config import (DR_MODES, SENSORS, TASKS, ConfigError, check_image_size, check_sensors, check_task,
+                          split_names)
 from vtjax.envs.base import Env, State
 from vtjax.envs.tasks import TASK_CLASSES
 from vtjax.envs.wrappers import Episodes, Wrapper
