@@ -39,15 +39,16 @@ import vtjax  # sets CPU XLA flags before jax starts
 import jax
 import numpy as np
 
-from vtjax import checkpoint as ckpt
 from vtjax import train
-from vtjax.runrecord import read_record
+from vtjax.runs import checkpoint as ckpt
+from vtjax.runs.record import read_record
 
-from vtjax.cli import Parser, UsageError, count, enable_compilation_cache, script_main, write_atomic, write_json
-from vtjax.metrics import evaluation_record
-from vtjax.policy import load_policy
-from vtjax.runfolders import EVALUATION_FILE, VIDEO_DIR, best_seed, seed_dir
+from vtjax.cli import Parser, UsageError, count, script_main
 from vtjax.paper import PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS
+from vtjax.runs.files import enable_compilation_cache, write_atomic, write_json
+from vtjax.runs.folders import EVALUATION_FILE, VIDEO_DIR, best_seed, seed_dir
+from vtjax.runs.metrics import evaluation_record
+from vtjax.runs.policy import load_policy
 
 PROG = "evaluate.py"
 CSV_FILE = "evaluation.csv"
@@ -308,7 +309,7 @@ def _run(argv) -> int:
     ev = record.pop("_evaluator")
     videos = []
     if args.videos:
-        from vtjax import videos as videos_lib
+        from vtjax.runs import videos as videos_lib
 
         best = record["best_seed"]
         keys = train.episode_keys(protocol_key(jax.random.key(args.seed), video_protocol), args.best_episodes)

@@ -35,8 +35,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vtjax.cli import Parser, UsageError, script_main  # noqa: E402
-from vtjax.runfolders import Run, find_runs  # noqa: E402
 from vtjax.paper import COLUMNS, PAPER, PROTOCOL_LABELS, PROTOCOLS, TASK_LABELS
+from vtjax.runs.folders import Run, find_runs  # noqa: E402
 
 PROG = "plots.py"
 BANDS = ("minmax", "std")

@@ -7,7 +7,7 @@
 2. Render a camera frame and, after the scripted policy has pressed the palm onto the target
    feature, the tactile imprint; save both as PNGs, and the two side by side.
 3. Train MP-DrQv2 with the tactile gate for a few thousand agent steps on a tiny config
-   (24 px images, 25-step episodes, 2 envs, small networks) with `vtjax.loop.run`, the run
+   (24 px images, 25-step episodes, 2 envs, small networks) with `vtjax.runs.loop.run`, the run
    loop of run.py, into a run folder (<out>/run).
 4. Load its checkpoint, evaluate it with the deterministic policy and print the results.
 
@@ -29,15 +29,15 @@ import jax
 import numpy as np
 from PIL import Image
 
-from vtjax import loop
 from vtjax.config import TrainConfig, make_config
-from vtjax.cli import enable_compilation_cache
-from vtjax.errors import RunError
 from vtjax.envs.scripted import scripted_policy
-from vtjax.metrics import Metrics
-from vtjax.policy import load_agent
-from vtjax.runfolders import seed_dir
-from vtjax.runrecord import RunFolderExists, RunOptions, check_new_folder
+from vtjax.runs import loop
+from vtjax.runs.errors import RunError
+from vtjax.runs.files import enable_compilation_cache
+from vtjax.runs.folders import seed_dir
+from vtjax.runs.metrics import Metrics
+from vtjax.runs.policy import load_agent
+from vtjax.runs.record import RunFolderExists, RunOptions, check_new_folder
 from vtjax.train import chunks_needed
 
 

@@ -6,7 +6,7 @@
     python experiments/run.py --resume runs/smoke --steps 8000       # continue a run
     python experiments/run.py --task door --teacher experiments/results/door/state   # a distilled student
 
-Run folder (vtjax.runfolders): config.json (the resolved config, the seeds, package versions,
+Run folder (vtjax.runs.folders): config.json (the resolved config, the seeds, package versions,
 command lines), eval.json (the seeds' final evaluations in brief) and one folder seed_<n>/ per
 seed, also for one seed, holding metrics.csv + metrics.jsonl (one row per chunk), eval.json
 (the final evaluation, per episode), policy.npz, tb/ (TensorBoard event files), checkpoints/
@@ -41,16 +41,16 @@ import unicodedata
 import vtjax  # sets CPU XLA flags before jax starts
 
 from vtjax import config as config_lib
-from vtjax import loop
-from vtjax.checkpoint import CheckpointError
-from vtjax.cli import (AGENT_TYPES, DISTILL_TYPES, TRAIN_SETTABLE, TRAIN_TYPES, Parser, UsageError, count,
-                       enable_compilation_cache, parse_set)
+from vtjax.cli import AGENT_TYPES, DISTILL_TYPES, TRAIN_SETTABLE, TRAIN_TYPES, Parser, UsageError, count, parse_set
 from vtjax.config import (DEFAULT_SENSORS, INT32_MAX, SENSORS, TRAIN_DR, VARIANTS, ConfigError, DistillConfig,
                           TrainConfig, distill_from_dict, parse_sensors, to_dict)
-from vtjax.errors import RunError
-from vtjax.guards import NonFinite, StopFlag, Stopped
-from vtjax.runfolders import VIDEO_DIR
-from vtjax.runrecord import RunFolderExists, RunOptions, check_resume, read_resume_record
+from vtjax.runs import loop
+from vtjax.runs.checkpoint import CheckpointError
+from vtjax.runs.errors import RunError
+from vtjax.runs.files import enable_compilation_cache
+from vtjax.runs.folders import VIDEO_DIR
+from vtjax.runs.guards import NonFinite, StopFlag, Stopped
+from vtjax.runs.record import RunFolderExists, RunOptions, check_resume, read_resume_record
 from vtjax.train import MULTI_SEED_LAYOUTS
 
 PROG = "run.py"
@@ -317,7 +317,7 @@ def _distill_config(args) -> DistillConfig:
 
 def _teacher(path: pathlib.Path, seed: int | None, where: str):
     """(Teacher, its record) of a teacher run folder; UsageError naming `where` when it cannot teach."""
-    from vtjax.policy import load_teacher  # builds the teacher's trainer: only for a student
+    from vtjax.runs.policy import load_teacher  # builds the teacher's trainer: only for a student
 
     try:
         return load_teacher(path, seed)
@@ -465,7 +465,7 @@ def _one_line(text: str) -> str:
 def main(argv: list[str] | None = None, builders: loop.Builders = loop.Builders()) -> int:
     """The command line; returns the exit status: 0 done, 2 bad input, 3 non-finite values,
     130 after SIGINT, 143 after SIGTERM (see --help). `builders`: the run's trainer factories
-    (`vtjax.loop.Builders`; tests pass stand-ins)."""
+    (`vtjax.runs.loop.Builders`; tests pass stand-ins)."""
     enable_compilation_cache()
     stop = StopFlag(PROG)
     old_handlers = stop.install()

@@ -35,10 +35,11 @@ import shlex
 import subprocess
 import sys
 
-from vtjax.cli import Parser, UsageError, count, script_main, write_atomic
+from vtjax.cli import Parser, UsageError, count, script_main
 from vtjax.config import TASKS
-from vtjax.runfolders import CHECKPOINT_DIR, EVAL_FILE, EVALUATION_FILE, POLICY_FILE, PROTOCOL_FILE, Run, find_runs
 from vtjax.paper import COLUMN_BY_KEY, COLUMNS, PAPER, PROTOCOL_LABELS, TASK_LABELS
+from vtjax.runs.files import write_atomic
+from vtjax.runs.folders import CHECKPOINT_DIR, EVAL_FILE, EVALUATION_FILE, POLICY_FILE, PROTOCOL_FILE, Run, find_runs
 
 HERE = pathlib.Path(__file__).resolve().parent
 

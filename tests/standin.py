@@ -1,5 +1,5 @@
 """A stand-in trainer with fault hooks: make_train's and make_multi_seed's interfaces over a few
-numbers, so the run loop runs in milliseconds. Imported by tests/test_loop.py and, through
+numbers, so the run loop runs in milliseconds. Imported by tests/runs/test_loop.py and, through
 tests/experiments/_reliability_support.py, by the experiments tests (pytest puts tests/ on
 sys.path; not collected: no test_ prefix)."""
 
@@ -11,7 +11,7 @@ import os
 import jax
 import jax.numpy as jnp
 
-from vtjax.loop import Builders
+from vtjax.runs.loop import Builders
 
 
 @dataclasses.dataclass(frozen=True)

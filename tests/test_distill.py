@@ -18,8 +18,9 @@ import numpy as np
 import pytest
 
 from vtjax import config as C
-from vtjax import distill, policy
+from vtjax import distill
 from vtjax.agents import drqv2, replay
+from vtjax.runs import policy
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TEACHER = ROOT / "experiments" / "results" / "tactile_reach" / "state"

@@ -191,8 +191,8 @@ def test_image_vector_env_render_and_info():
 
 @pytest.mark.slow
 def test_overhead_benchmark_rows(capsys):
-    # experiments/gym_overhead.py at the smallest sizes: one row per mode, each against its reference.
-    spec = importlib.util.spec_from_file_location("gym_overhead", ROOT / "experiments" / "gym_overhead.py")
+    # experiments/tools/gym_overhead.py at the smallest sizes: one row per mode, each against its reference.
+    spec = importlib.util.spec_from_file_location("gym_overhead", ROOT / "experiments" / "tools" / "gym_overhead.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     argv = ["--task", "door", "--num-envs", "2", "--horizon", "4", "--steps", "2", "--playground"]

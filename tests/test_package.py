@@ -81,7 +81,7 @@ def test_the_library_has_no_import_cycles(top_level_only):
 
 
 def test_the_library_imports_no_script_and_no_script_imports_another():
-    experiments = {p.stem: p for p in (ROOT / "experiments").glob("*.py")}
+    experiments = {p.stem: p for p in [*(ROOT / "experiments").glob("*.py"), *(ROOT / "experiments" / "tools").glob("*.py")]}
     scripts = {name for name, p in experiments.items() if "__main__" in p.read_text()}
     assert {"run", "evaluate", "table1", "plots"} <= scripts
     for path in _modules("vtjax").values():
@@ -92,16 +92,23 @@ def test_the_library_imports_no_script_and_no_script_imports_another():
         assert not imported & (scripts - {name}), (name, imported & scripts)
 
 
+def test_experiments_top_level_holds_the_user_scripts_and_tools_the_rest():
+    top = {p.stem for p in (ROOT / "experiments").glob("*.py")}
+    assert top == {"run", "evaluate", "table1", "plots", "quickstart"}, top
+    readme = (ROOT / "experiments" / "README.md").read_text()
+    for p in [*(ROOT / "experiments").glob("*.py"), *(ROOT / "experiments" / "tools").glob("*.py")]:
+        assert p.name in readme, f"experiments/README.md does not mention {p.name}"
+
+
 def test_no_module_edits_sys_path():
     # The scripts import the installed library and their own folder's modules; none adds to sys.path.
-    for path in [*(ROOT / "experiments").glob("*.py"), *_modules("vtjax").values()]:
+    for path in [*(ROOT / "experiments").rglob("*.py"), *_modules("vtjax").values()]:
         calls = [ast.unparse(n.func) for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, ast.Call)]
         assert not [c for c in calls if c.startswith("sys.path.")], path
 
 
 CORE = ("config", "train", "sharding", "distill", "envs", "render", "agents")  # the pure-functional core
-HARNESS = ("loop", "checkpoint", "runfolders", "runrecord", "policy", "metrics", "guards", "memory", "videos", "cli",
-           "gym", "playground")  # run folders, adapters and the scripts' helpers
+HARNESS = ("runs", "cli", "gym", "playground")  # the run harness, the scripts' helpers and the adapters
 
 
 def test_the_core_never_imports_the_run_harness_or_the_adapters():
@@ -149,7 +156,7 @@ def test_each_public_name_has_one_home_and_is_imported_from_it():
 def test_the_library_raises_its_own_error_not_the_scripts():
     # vtjax.cli is the scripts' helpers: its UsageError is for their flags, RunError the library's.
     for m, path in _modules("vtjax").items():
-        if m in ("vtjax.cli", "vtjax.errors"):
+        if m in ("vtjax.cli", "vtjax.runs.errors"):
             continue
         names = {name for mod, name in _imports(path, top_level_only=False) if mod == "vtjax.cli"}
         assert "UsageError" not in names and "Parser" not in names, (m, names)

@@ -1,5 +1,6 @@
-"""What the experiments/ scripts share: the usage error and the parser that raises it, count
-arguments, --set overrides, atomic writes and the persistent compilation cache.
+"""What the experiments/ scripts share for their arguments: the usage error and the parser that
+raises it, count arguments and --set overrides (argparse alone; the files they write are
+`vtjax.runs.files`').
 
 A script catches `UsageError` (its own bad input) and `vtjax.config.ConfigError` (a config the
 library refuses) in its main and prints it as one line ``<prog>: error: ...`` with exit status
@@ -9,14 +10,12 @@ library refuses) in its main and prints it as one line ``<prog>: error: ...`` wi
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import pathlib
 import sys
 from collections.abc import Callable
 
 from vtjax.config import AgentConfig, ConfigError, DistillConfig, TrainConfig, coerce, field_types
-from vtjax.errors import RunError
+from vtjax.runs.errors import RunError
 
 TRAIN_TYPES = field_types(TrainConfig)
 AGENT_TYPES = field_types(AgentConfig)
@@ -99,23 +98,3 @@ def parse_set(items: list[str]) -> dict:
         except ValueError as e:
             raise UsageError(str(e)) from None
     return {"train": train, "agent": agent, "distill": distill}
-
-
-def write_atomic(path: pathlib.Path, text: str) -> None:
-    """A reader sees the old file or the new one, never half of one."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def write_json(path: pathlib.Path, data) -> None:
-    write_atomic(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
-
-
-def enable_compilation_cache() -> None:
-    """JAX's persistent compilation cache in JAX_COMPILATION_CACHE_DIR (default ~/.cache/vtjax/jax)."""
-    import jax
-
-    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "vtjax" / "jax"))
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

@@ -1,6 +1,6 @@
 """Distillation: a pixel student learns a state teacher's policy by DAgger, in one compiled loop.
 
-    teacher = Teacher(config=teacher_cfg, agent=teacher_agent)   # e.g. vtjax.policy.load_teacher
+    teacher = Teacher(config=teacher_cfg, agent=teacher_agent)   # e.g. vtjax.runs.policy.load_teacher
     trainer = make_distill(student_cfg, teacher, DistillConfig())
     ts = trainer.init(jax.random.key(0))
     ts, summary = trainer.train_chunk(ts)          # chunk_steps iterations in one lax.scan

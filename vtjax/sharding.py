@@ -39,7 +39,7 @@ Every process runs the same script: `init` builds the global sharded state under
 host data to scatter), each host holding its devices' shards; step counters and the chunk
 summary are replicated, so every host can read and log them; let ``jax.process_index() == 0``
 write files. Saving a multi-host state needs orbax's multi-process setup, which
-`vtjax.checkpoint` does not do.
+`vtjax.runs.checkpoint` does not do.
 """
 
 from __future__ import annotations
@@ -52,8 +52,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from vtjax.train import evaluate_seeds, init_seeds, seed_map
 from vtjax._checks import check_positive_int
+from vtjax.train import evaluate_seeds, init_seeds, seed_map
 
 AXES = ("seed", "env")
 # TrainState fields batched over the N training envs (leading axis N, after any seed axis).

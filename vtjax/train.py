@@ -9,7 +9,7 @@ Everything that touches the device runs inside these compiled functions: N vecto
 act and step, the replay (single frames) takes the step, and DrQ-v2 updates run at its
 update-to-data ratio (one update per `update_every_steps` agent steps, summed over the N
 envs). Evaluation is its own compiled, batched function (`trainer.evaluate`), which the host
-loop (`vtjax.loop.train_run`) calls between chunks when an evaluation is due, the same function
+loop (`vtjax.runs.loop.train_run`) calls between chunks when an evaluation is due, the same function
 evaluate.py calls on saved agents; beyond that the host loop only logs, shows progress and
 checkpoints between chunks.
 One agent step is one 20 Hz control step of one env; `step` counts them over all envs.
@@ -27,9 +27,9 @@ import jax.numpy as jnp
 from flax import struct
 
 import vtjax
+from vtjax._checks import check_positive_int
 from vtjax.agents import drqv2, frame_stack, replay
 from vtjax.agents.augment import camera_dropout
-from vtjax._checks import check_positive_int
 from vtjax.config import TrainConfig, validate
 
 

@@ -1,4 +1,4 @@
-"""vtjax.policy.save_policy / load_policy: the encoder and actor of an agent in one .npz."""
+"""vtjax.runs.policy.save_policy / load_policy: the encoder and actor of an agent in one .npz."""
 
 import json
 import pathlib
@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 import vtjax
-from vtjax import checkpoint as ckpt
-from vtjax import policy
 from vtjax.agents import drqv2, frame_stack
 from vtjax.config import from_dict, make_config, validate
+from vtjax.runs import checkpoint as ckpt
+from vtjax.runs import policy
 
 from .conftest import ACTION_SIZE, frame_spec, random_batch
 

@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vtjax import policy
 from vtjax.agents import drqv2, frame_stack, replay
 from vtjax.config import make_config
+from vtjax.runs import policy
 
 SPEC = {"proprio": jax.ShapeDtypeStruct((14,), jnp.float32), "object": jax.ShapeDtypeStruct((6,), jnp.float32),
         "contact": jax.ShapeDtypeStruct((), jnp.bool_)}

@@ -27,10 +27,14 @@ EVAL_TINY = ["--episodes", "2", "--best-episodes", "2"]
 
 
 def load_script(name: str):
-    """experiments/<name>.py as a module (its folder on sys.path for its sibling imports)."""
-    if str(EXPERIMENTS) not in sys.path:
-        sys.path.insert(0, str(EXPERIMENTS))
-    spec = importlib.util.spec_from_file_location(f"vtjax_experiments_{name}", EXPERIMENTS / f"{name}.py")
+    """experiments/<name>.py, or experiments/tools/<name>.py, as a module (its folder on sys.path
+    for its sibling imports, as when it runs as a script)."""
+    path = EXPERIMENTS / f"{name}.py"
+    if not path.exists():
+        path = EXPERIMENTS / "tools" / f"{name}.py"
+    if str(path.parent) not in sys.path:
+        sys.path.insert(0, str(path.parent))
+    spec = importlib.util.spec_from_file_location(f"vtjax_experiments_{name}", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
     spec.loader.exec_module(module)

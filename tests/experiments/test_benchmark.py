@@ -1,9 +1,9 @@
-"""experiments/benchmark.py: the agent, train and robosuite sections at tiny sizes (16 px images,
+"""experiments/tools/benchmark.py: the agent, train and robosuite sections at tiny sizes (16 px images,
 batches of 4, one timed call), the carried rollout (on a stand-in env; the real rows in the slow
 tier), the rounds section on stand-ins, the out-of-memory bookkeeping, the ratios and the flags.
 
 These prove the code paths run and the table holds their rows; no timing is asserted. The
-robosuite test needs robosuite's venv (`python experiments/benchmark.py --only robosuite`
+robosuite test needs robosuite's venv (`python experiments/tools/benchmark.py --only robosuite`
 creates it once) and is skipped without it.
 """
 
@@ -121,7 +121,7 @@ def test_replay_bytes_per_transition_at_84_px():
 
 def test_robosuite_section():
     if not robosuite._venv_ready(robosuite._venv_python(robosuite.ROBOSUITE_VENV)):
-        pytest.skip(f"no robosuite venv in {robosuite.ROBOSUITE_VENV} (python experiments/benchmark.py --only robosuite)")
+        pytest.skip(f"no robosuite venv in {robosuite.ROBOSUITE_VENV} (python experiments/tools/benchmark.py --only robosuite)")
     rows, text = benchmark.benchmark(["--only", "robosuite", "--robosuite-envs", "Lift", *TINY[:-1], "0.2"])
     assert [r["what"] for r in rows] == ["robosuite Lift default", "robosuite Lift tuned", "robosuite Lift none"]
     assert all(r["rate"] > 0 and r["host_mb"] > 0 for r in rows)
@@ -269,8 +269,8 @@ def test_robosuite_script_starts_without_vtjax(tmp_path):
     # It runs in robosuite's venv: its imports, the shared hostmem included, need no vtjax or jax.
     code = ("import sys; sys.modules['vtjax'] = sys.modules['jax'] = None; "
             "sys.argv = ['robosuite_bench.py', '--help']; "
-            f"sys.path.insert(0, {str(ROOT / 'experiments')!r}); import runpy; "
-            f"runpy.run_path({str(ROOT / 'experiments' / 'robosuite_bench.py')!r}, run_name='__main__')")
+            f"sys.path.insert(0, {str(ROOT / 'experiments' / 'tools')!r}); import runpy; "
+            f"runpy.run_path({str(ROOT / 'experiments' / 'tools' / 'robosuite_bench.py')!r}, run_name='__main__')")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert done.returncode == 0 and "--camera" in done.stdout, done.stderr
 

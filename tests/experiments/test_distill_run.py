@@ -14,8 +14,8 @@ import pytest
 
 from .conftest import EVAL_TINY, ROOT, TINY, assert_usage_error, call, load_script
 from vtjax import config as config_lib
-from vtjax import policy, runfolders
 from vtjax.agents import drqv2
+from vtjax.runs import folders, policy
 
 run = load_script("run")
 evaluate = load_script("evaluate")
@@ -42,7 +42,7 @@ def test_a_students_config_is_a_pixel_runs_and_names_its_teacher(student_run):
     assert teacher["run"] == str(TEACHER) and teacher["seed"] in (0, 1, 2) and len(teacher["policy_sha256"]) == 64
     assert teacher["config"]["agent"]["variant"] == "state_drqv2"
     assert config_lib.distill_from_dict(record["distill"]["config"]) == config_lib.DistillConfig()
-    found = runfolders.read_run(folder)
+    found = folders.read_run(folder)
     assert found.distilled and found.column == "vtp_mp" and found.label == "VTP MP, distilled"
     assert "learns slowly on a CPU" not in err
 
@@ -147,7 +147,7 @@ def test_a_long_pixel_rl_run_on_a_cpu_says_how_long_and_names_distillation(tmp_p
 
 
 def test_the_notice_scales_with_the_run_and_keeps_quiet_where_it_does_not_apply():
-    from vtjax import loop
+    from vtjax.runs import loop
 
     paper = config_lib.TrainConfig(task="door")
     assert "248,000 updates" in loop.cpu_notice(paper, "cpu") and loop.cpu_notice(paper, "gpu") is None

@@ -1,4 +1,4 @@
-"""experiments/dr_compare.py: bad input, and (slow) both stacks' frames, measures and outputs."""
+"""experiments/tools/dr_compare.py: bad input, and (slow) both stacks' frames, measures and outputs."""
 
 from __future__ import annotations
 
@@ -51,7 +51,7 @@ def test_both_stacks_frames_measures_and_outputs(dr_compare, tmp_path):
 
     py = venv._venv_python(venv.ROBOSUITE_VENV)
     if not venv._venv_ready(py):
-        pytest.skip(f"no robosuite venv at {venv.ROBOSUITE_VENV} (experiments/benchmark.py --robosuite makes it)")
+        pytest.skip(f"no robosuite venv at {venv.ROBOSUITE_VENV} (experiments/tools/benchmark.py --robosuite makes it)")
     episodes, size = 2, 32
     stacks = {name: dr_compare.robosuite_frames(py, episodes, size, 0, flags)
               for name, flags in dr_compare.ROBOSUITE_STACKS.items()}

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from vtjax import videos
+from vtjax.runs import videos
 
 from .conftest import EVAL_TINY, assert_usage_error, call, load_script, snapshot
 

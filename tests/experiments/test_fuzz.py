@@ -25,10 +25,10 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import vtjax
-from vtjax import checkpoint as ckpt
 from vtjax import config as config_lib
-from vtjax import loop
 from vtjax.config import COMPUTE_DTYPES, OBSERVATIONS, SENSORS, VARIANTS, AgentConfig, TrainConfig
+from vtjax.runs import checkpoint as ckpt
+from vtjax.runs import loop
 
 
 def _load_support():

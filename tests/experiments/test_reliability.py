@@ -32,9 +32,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vtjax import checkpoint as ckpt
-from vtjax import loop
 from vtjax import train
+from vtjax.runs import checkpoint as ckpt
+from vtjax.runs import loop
 
 
 def _load_support():

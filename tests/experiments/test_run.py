@@ -20,11 +20,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from vtjax import checkpoint as ckpt
 from vtjax import config as config_lib
-from vtjax import policy, runfolders
-from vtjax import videos
 from vtjax.config import VARIANTS
+from vtjax.runs import checkpoint as ckpt
+from vtjax.runs import folders, policy
+from vtjax.runs import videos
 
 from .conftest import TINY
 

@@ -26,8 +26,8 @@ from flax import struct
 
 from vtjax.agents import frame_stack
 from vtjax.agents.augment import random_shift
-from vtjax.config import SENSORS, AgentConfig, validate
 from vtjax.agents.networks import Actor, Critic, MultimodalEncoder
+from vtjax.config import SENSORS, AgentConfig, validate
 
 ACTION_EPS = 1e-6  # DrQ-v2's TruncatedNormal keeps samples inside (-1, 1) by this margin
 
@@ -107,7 +107,7 @@ def init(key: jax.Array, config: AgentConfig, obs_spec: dict, action_size: int) 
 def policy_only(state: AgentState) -> AgentState:
     """`state` with only what acting needs: the encoder and actor variables, no critic, target
     critic or optimiser state. `act` and `vtjax.train.evaluate` take it like the whole agent;
-    `vtjax.policy.save_policy` / `load_policy` store and read exactly this."""
+    `vtjax.runs.policy.save_policy` / `load_policy` store and read exactly this."""
     return state.replace(params={k: state.params[k] for k in ("encoder", "actor")}, critic_target={}, opt_state={})
 
 

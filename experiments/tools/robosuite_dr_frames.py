@@ -1,10 +1,10 @@
 """robosuite Lift frames with and without its DomainRandomizationWrapper's visual randomisation.
 
 Runs inside robosuite's own virtual environment (robosuite 1.5.2 with mujoco 3.3.7, which
-`experiments/benchmark.py` creates), never in vtjax's; `experiments/dr_compare.py` calls it and
+`experiments/tools/benchmark.py` creates), never in vtjax's; `experiments/tools/dr_compare.py` calls it and
 reads the .npz it writes:
 
-    MUJOCO_GL=osmesa ~/.cache/vtjax/robosuite-venv/bin/python experiments/robosuite_dr_frames.py \\
+    MUJOCO_GL=osmesa ~/.cache/vtjax/robosuite-venv/bin/python experiments/tools/robosuite_dr_frames.py \\
         --episodes 64 --out /tmp/robosuite_dr.npz
 
 Per episode it does what the wrapper does on `reset` (restore the saved domain, reset the env,

@@ -1,4 +1,4 @@
-"""vtjax.checkpoint: orbax round trips of TrainState-like pytrees, keep-last-K, bad folders, config.json."""
+"""vtjax.runs.checkpoint: orbax round trips of TrainState-like pytrees, keep-last-K, bad folders, config.json."""
 
 import dataclasses
 import pathlib
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from flax import struct
 
-from vtjax import checkpoint as ckpt
+from vtjax.runs import checkpoint as ckpt
 
 # A failed restore leaves orbax coroutines that are collected later, in whichever test runs then.
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")

@@ -1,4 +1,4 @@
-"""A PyTorch DrQ-v2 update: the CPU baseline of `experiments/benchmark.py --only agent`.
+"""A PyTorch DrQ-v2 update: the CPU baseline of `experiments/tools/benchmark.py --only agent`.
 
 Written for this benchmark from DrQ-v2's published definitions (Yarats et al., 2021,
 "Mastering Visual Continuous Control: Improved Data-Augmented Reinforcement Learning"):

@@ -1,4 +1,4 @@
-"""vtjax.loop: the run loop over the stand-in trainer (tests/standin.py: a few numbers,
+"""vtjax.runs.loop: the run loop over the stand-in trainer (tests/standin.py: a few numbers,
 milliseconds per run), called as a notebook calls it: `loop.run(..., builders=...)`, no command
 line in front."""
 
@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 from standin import FAKE, FAULTS
 
-from vtjax import checkpoint as ckpt
-from vtjax import loop, policy, runfolders
-from vtjax.errors import RunError
 from vtjax.config import TrainConfig, from_dict, make_config
-from vtjax.guards import NonFinite
-from vtjax.metrics import Metrics
-from vtjax.runrecord import RunOptions, check_resume, read_resume_record
+from vtjax.runs import checkpoint as ckpt
+from vtjax.runs import folders, loop, policy
+from vtjax.runs.errors import RunError
+from vtjax.runs.guards import NonFinite
+from vtjax.runs.metrics import Metrics
+from vtjax.runs.record import RunOptions, check_resume, read_resume_record
 
 # A failed restore leaves orbax coroutines that are collected later, in whichever test runs then.
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
@@ -115,7 +115,7 @@ def test_no_checkpoints_and_the_final_agents_protocols(tmp_path, capsys):
     assert "protocols of the final agent" in capsys.readouterr().err
     # Table I reads the folder: Training from both seeds' final evaluations, the Same / DR rows
     # from the best seed's protocol.json.
-    (found,) = runfolders.find_runs(out)
+    (found,) = folders.find_runs(out)
     finals = {s: json.loads((out / f"seed_{s}" / "eval.json").read_text()) for s in (0, 1)}
     best = max(finals, key=lambda s: finals[s]["return_mean"])
     assert found.evaluation["best_seed"] == best and found.evaluation["training"]["episodes"] == 6

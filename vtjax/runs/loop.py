@@ -8,10 +8,10 @@
                        multi=make_multi_seed(trainer, 2))                           # two, one program
 
 `train_run` restores or initialises the seeds' state, then per chunk: trains, guards against
-non-finite values (`vtjax.guards`), evaluates when due (and writes the policy, policy.npz),
-logs a metrics row (`vtjax.metrics`), saves a checkpoint when due, and stops when a signal
-asks. Ahead of it, `run` checks the run folder and its record (`vtjax.runrecord`) and the
-memory (`vtjax.memory`) before anything is allocated, and `compile_all` compiles the chunk
+non-finite values (`vtjax.runs.guards`), evaluates when due (and writes the policy, policy.npz),
+logs a metrics row (`vtjax.runs.metrics`), saves a checkpoint when due, and stops when a signal
+asks. Ahead of it, `run` checks the run folder and its record (`vtjax.runs.record`) and the
+memory (`vtjax.runs.memory`) before anything is allocated, and `compile_all` compiles the chunk
 and the evaluation at once. `run`'s programs come from `builders` (`Builders`), so a caller
 may train a stand-in.
 """
@@ -33,20 +33,20 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from vtjax import checkpoint as ckpt
 from vtjax import train as train_lib
 from vtjax.agents import drqv2
-from vtjax.cli import write_json
-from vtjax.errors import RunError
 from vtjax.config import TrainConfig
-from vtjax.guards import NonFinite, StopFlag, Stopped, first_nonfinite
-from vtjax.memory import check_memory, gb, nbytes
-from vtjax.metrics import (Metrics, eval_summary, evaluation_record, summary_row, tb_status, tensorboard_writer,
-                           write_row)
-from vtjax.policy import save_policy
-from vtjax.runfolders import EVAL_FILE, PROTOCOL_FILE, VIDEO_DIR, seed_dir
 from vtjax.paper import PROTOCOL_DR
-from vtjax.runrecord import (RunOptions, check_new_folder, checkpoint_steps, finished, new_record, now, options_record,
+from vtjax.runs import checkpoint as ckpt
+from vtjax.runs.errors import RunError
+from vtjax.runs.files import write_json
+from vtjax.runs.folders import EVAL_FILE, PROTOCOL_FILE, VIDEO_DIR, seed_dir
+from vtjax.runs.guards import NonFinite, StopFlag, Stopped, first_nonfinite
+from vtjax.runs.memory import check_memory, gb, nbytes
+from vtjax.runs.metrics import (Metrics, eval_summary, evaluation_record, summary_row, tb_status, tensorboard_writer,
+                           write_row)
+from vtjax.runs.policy import save_policy
+from vtjax.runs.record import (RunOptions, check_new_folder, checkpoint_steps, finished, new_record, now, options_record,
                              versions)
 from vtjax.train import episode_keys, seed_slice, stack_seeds
 
@@ -148,7 +148,7 @@ def write_videos(agent, trainer, eval_key, count: int, run_dir: pathlib.Path, st
     """GIFs (and mp4s, with imageio-ffmpeg) of the first `count` episodes of `trainer.evaluate`
     with `eval_key`, replayed in its env (the same reset keys, so the same episodes); their paths
     (relative to run_dir) and returns. One env for every seed, so the video program compiles once."""
-    from vtjax import videos as videos_lib  # Pillow and the GIF code only when videos are asked for
+    from vtjax.runs import videos as videos_lib  # Pillow and the GIF code only when videos are asked for
 
     t0 = time.perf_counter()
     keys = episode_keys(eval_key, trainer.config.eval_episodes)[:count]

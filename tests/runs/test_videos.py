@@ -1,4 +1,4 @@
-"""vtjax.videos: frame layout, GIF and mp4 writing (no JAX compilation)."""
+"""vtjax.runs.videos: frame layout, GIF and mp4 writing (no JAX compilation)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from vtjax import videos
+from vtjax.runs import videos
 
 
 def test_frame_puts_the_camera_beside_each_pad_scaled_up():

@@ -28,7 +28,7 @@ from vtjax.paper import COLUMN_BY_KEY, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, 
 
 CONFIG_FILE, EVALUATION_FILE, EVAL_FILE = "config.json", "evaluation.json", "eval.json"
 METRICS_CSV, METRICS_JSONL = "metrics.csv", "metrics.jsonl"  # one row per chunk
-CHECKPOINT_DIR, POLICY_FILE = "checkpoints", "policy.npz"  # vtjax.checkpoint writes both
+CHECKPOINT_DIR, POLICY_FILE = "checkpoints", "policy.npz"  # vtjax.runs.checkpoint writes both
 PROTOCOL_FILE = "protocol.json"  # a seed's final agent under each protocol (run.py --protocol-episodes)
 VIDEO_DIR = "videos"  # GIFs and mp4s: run.py's final evaluation, evaluate.py --videos
 def record_seeds(data: dict) -> tuple[int, ...]:

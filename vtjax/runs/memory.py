@@ -14,9 +14,9 @@ import jax
 import numpy as np
 
 from vtjax.agents import replay as replay_lib
-from vtjax.checkpoint import abstract
-from vtjax.errors import RunError
 from vtjax.config import TrainConfig
+from vtjax.runs.checkpoint import abstract
+from vtjax.runs.errors import RunError
 
 
 def nbytes(tree) -> int:

@@ -1,5 +1,5 @@
 """The robosuite section: robosuite Lift and Door control steps/s in robosuite's own virtual
-environment, one subprocess of `experiments/robosuite_bench.py` per row."""
+environment, one subprocess of `experiments/tools/robosuite_bench.py` per row."""
 
 from __future__ import annotations
 
@@ -80,8 +80,8 @@ def run_in_venv(cmd: list[str], what: str, gls=("egl", "osmesa"), timeout: float
 
 def bench_robosuite(py: pathlib.Path, env_name: str, variant: str, size: int, seconds: float,
                     horizon: int = 500) -> dict:
-    """One robosuite row from `experiments/robosuite_bench.py` in its venv; EGL, else OSMesa."""
-    cmd = [str(py), str(ROOT / "experiments" / "robosuite_bench.py"), "--env", env_name, "--camera", variant,
+    """One robosuite row from `experiments/tools/robosuite_bench.py` in its venv; EGL, else OSMesa."""
+    cmd = [str(py), str(ROOT / "experiments" / "tools" / "robosuite_bench.py"), "--env", env_name, "--camera", variant,
            "--size", str(size), "--seconds", str(seconds), "--horizon", str(horizon)]
     done, _ = run_in_venv(cmd, f"robosuite {env_name} ({variant})",
                           ("egl", "osmesa") if variant != "none" else ("disable",), timeout=600 + 4 * seconds)

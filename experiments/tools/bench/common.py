@@ -9,11 +9,11 @@ import time
 
 import jax
 
-from vtjax.memory import available_memory
+from vtjax.runs.memory import available_memory
 
 from hostmem import host_peak_mb, reset_host_peak  # a sibling module, shared with robosuite_bench.py
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
+ROOT = pathlib.Path(__file__).resolve().parents[3]
 STEPS_PER_CALL = 10  # control steps per jitted call (a lax.scan), as a training loop does
 FULL_SENSORS = ("camera", "tactile", "proprio")
 

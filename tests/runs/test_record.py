@@ -1,4 +1,4 @@
-"""vtjax.runrecord: what a new run records in config.json, and what a resume checks against it."""
+"""vtjax.runs.record: what a new run records in config.json, and what a resume checks against it."""
 
 import dataclasses
 import json
@@ -6,10 +6,10 @@ import json
 import numpy as np
 import pytest
 
-from vtjax import checkpoint as ckpt
-from vtjax.errors import RunError
 from vtjax.config import TrainConfig, from_dict, make_config
-from vtjax.runrecord import (RunFolderExists, RunOptions, check_new_folder, check_resume, finished, new_record,
+from vtjax.runs import checkpoint as ckpt
+from vtjax.runs.errors import RunError
+from vtjax.runs.record import (RunFolderExists, RunOptions, check_new_folder, check_resume, finished, new_record,
                              read_resume_record, versions)
 
 CFG = TrainConfig(task="door", image_size=16, agent=make_config("mp_drqv2", num_train_steps=100))
@@ -73,8 +73,8 @@ def test_a_resume_record_with_bad_fields_is_refused(tmp_path):
 
 
 def test_one_reader_gives_the_config_and_seeds_and_one_seeds_rule_for_every_reader(tmp_path):
-    from vtjax.runfolders import read_run, record_seeds
-    from vtjax.runrecord import read_record
+    from vtjax.runs.folders import read_run, record_seeds
+    from vtjax.runs.record import read_record
 
     out = _folder(tmp_path, seeds=(3, 5))
     rec = read_record(out)
@@ -98,7 +98,7 @@ def test_one_reader_gives_the_config_and_seeds_and_one_seeds_rule_for_every_read
 
 
 def test_the_best_seed_is_the_highest_mean_return_ties_to_the_lowest_seed():
-    from vtjax.runfolders import best_seed
+    from vtjax.runs.folders import best_seed
 
     assert best_seed({0: 1.0, 1: 3.0, 2: 2.0}) == 1
     assert best_seed({4: 2.0, 1: 2.0, 9: 2.0}) == 1

@@ -7,7 +7,7 @@
     record = read_run_config(run_dir)                  # config.json, parsed
 
 An agent with its config and trainer (`load_agent`) and the policy file (`save_policy`,
-`load_policy`) are `vtjax.policy`'s; the config's JSON form is `vtjax.config`'s.
+`load_policy`) are `vtjax.runs.policy`'s; the config's JSON form is `vtjax.config`'s.
 
 Atomicity is orbax's commit protocol: a step is written under a temporary name
 (``<step>.orbax-checkpoint-tmp``) and renamed into place once every item is on disk, so a step
@@ -43,9 +43,9 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from vtjax.agents import replay
 from vtjax._checks import check_positive_int
-from vtjax.runfolders import CHECKPOINT_DIR, CONFIG_FILE, POLICY_FILE
+from vtjax.agents import replay
+from vtjax.runs.folders import CHECKPOINT_DIR, CONFIG_FILE, POLICY_FILE
 
 _COMMITTED = "_CHECKPOINT_METADATA"  # written into a step folder before orbax renames it into place
 

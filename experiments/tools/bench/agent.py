@@ -117,7 +117,7 @@ def bench_torch_update(config_name: str, batch: int, size: int, updates_per_call
                        threads: int | None = None) -> dict:
     """PyTorch DrQ-v2 updates/s of the same shapes as `bench_agent_update` (eager, CPU)."""
     import torch
-    import torch_drqv2  # beside this package in experiments/, which is on the path as bench is
+    import torch_drqv2  # beside this package in experiments/tools/, which is on the path as bench is
 
     variant, sensors = AGENT_CONFIGS[config_name]
     spec, action_size = frame_spec(AGENT_TASK, sensors, size)

@@ -24,10 +24,10 @@ from typing import NamedTuple
 import jax
 
 from vtjax._checks import is_int
-from vtjax.checkpoint import CheckpointError, Checkpoints, read_run_config
-from vtjax.errors import RunError
 from vtjax.config import INT32_MAX, TrainConfig, from_dict, to_dict, validate
-from vtjax.runfolders import CHECKPOINT_DIR, CONFIG_FILE, EVAL_FILE, record_seeds, seed_dir
+from vtjax.runs.checkpoint import CheckpointError, Checkpoints, read_run_config
+from vtjax.runs.errors import RunError
+from vtjax.runs.folders import CHECKPOINT_DIR, CONFIG_FILE, EVAL_FILE, record_seeds, seed_dir
 from vtjax.train import MULTI_SEED_LAYOUTS
 
 
@@ -135,7 +135,7 @@ class RunRecord(NamedTuple):
     path: pathlib.Path  # the run folder
     data: dict  # the parsed config.json
     config: TrainConfig  # its "config", validated
-    seeds: tuple[int, ...]  # its seeds (`runfolders.record_seeds`)
+    seeds: tuple[int, ...]  # its seeds (`folders.record_seeds`)
 
     def seed_config(self, seed: int) -> TrainConfig:
         """The config of one of the run's seeds; CheckpointError for a seed the run does not have."""
@@ -146,9 +146,9 @@ class RunRecord(NamedTuple):
 
 def read_record(run_dir: str | pathlib.Path) -> RunRecord:
     """The record of the run in `run_dir`: the one reader of config.json behind resume,
-    `vtjax.policy.load_agent` / `load_teacher` and experiments/evaluate.py. CheckpointError,
+    `vtjax.runs.policy.load_agent` / `load_teacher` and experiments/evaluate.py. CheckpointError,
     naming the file, when the folder or its config.json is missing or unreadable, its config
-    does not validate, or its seeds break `runfolders.record_seeds`' rule."""
+    does not validate, or its seeds break `folders.record_seeds`' rule."""
     run_dir = pathlib.Path(run_dir)
     data = read_run_config(run_dir)
     try:

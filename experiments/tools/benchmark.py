@@ -1,15 +1,15 @@
 """Throughput benchmarks: prints a table and writes it, dated, to its own report file.
 
-    python experiments/benchmark.py                      # physics, render, env, agent, train
-    python experiments/benchmark.py --robosuite          # ... and the robosuite baseline rows
-    python experiments/benchmark.py --only physics --batch 1,16,128
-    python experiments/benchmark.py --only env,robosuite --tasks tactile_lift --batch 1,16,128
-    python experiments/benchmark.py --only rounds --batch 128 --rounds 5 --seconds 5
-    python experiments/benchmark.py --only agent --agent-batch 256,1024,4096
-    python experiments/benchmark.py --only distill --distill-batch 64,256 --train-envs 16
-    python experiments/benchmark.py --quick --no-write   # every section, small sizes, minutes
-    python experiments/benchmark.py --no-write           # print only
-    python experiments/benchmark.py --report run.md      # the report there (default: docs/benchmarks/)
+    python experiments/tools/benchmark.py                      # physics, render, env, agent, train
+    python experiments/tools/benchmark.py --robosuite          # ... and the robosuite baseline rows
+    python experiments/tools/benchmark.py --only physics --batch 1,16,128
+    python experiments/tools/benchmark.py --only env,robosuite --tasks tactile_lift --batch 1,16,128
+    python experiments/tools/benchmark.py --only rounds --batch 128 --rounds 5 --seconds 5
+    python experiments/tools/benchmark.py --only agent --agent-batch 256,1024,4096
+    python experiments/tools/benchmark.py --only distill --distill-batch 64,256 --train-envs 16
+    python experiments/tools/benchmark.py --quick --no-write   # every section, small sizes, minutes
+    python experiments/tools/benchmark.py --no-write           # print only
+    python experiments/tools/benchmark.py --report run.md      # the report there (default: docs/benchmarks/)
 
 Sections:
 
@@ -21,7 +21,7 @@ Sections:
 * ``agent``: DrQ-v2 updates/s (vtjax.agents.drqv2.update, flax) at ``--agent-batch`` for
     multipath (camera + tactile, 2 encoders), singlepath (1 encoder on the stacked images)
     and camera-only (DrQ-v2 as published), each next to a PyTorch DrQ-v2 update of the same
-    shapes on the CPU (`experiments/torch_drqv2.py`; skipped with a message without torch).
+    shapes on the CPU (`experiments/tools/torch_drqv2.py`; skipped with a message without torch).
 * ``train``: `vtjax.train.make_train` env steps/s and updates/s over whole compiled chunks,
     the compile time of ``train_chunk``, and replay bytes per transition.
 * ``distill`` (only on request): a student's behaviour-cloning update (`drqv2.update_bc`, encoder
@@ -62,8 +62,9 @@ import sys
 import vtjax  # sets CPU XLA flags before jax starts
 import jax
 
-from vtjax.cli import Parser, script_main, write_atomic
+from vtjax.cli import Parser, script_main
 from vtjax.config import ConfigError, check_image_size, check_task
+from vtjax.runs.files import write_atomic
 
 from bench import DEFAULT_SECTIONS, SECTIONS
 from bench import train as train_section
@@ -193,7 +194,7 @@ def benchmark(argv=None) -> tuple[list[dict], str]:
     header = (f"## Benchmark run: {', '.join(args.sections)} "
               f"({jax.devices()[0].device_kind}, {datetime.date.today().isoformat()})\n\n"
               f"Machine: {machine()}  \nVersions: {versions()}  \n"
-              f"Command: `python experiments/benchmark.py {' '.join(argv if argv is not None else sys.argv[1:])}`\n\n")
+              f"Command: `python experiments/tools/benchmark.py {' '.join(argv if argv is not None else sys.argv[1:])}`\n\n")
     text = header + table(rows) + "\n\nPeak memory per section:\n\n" + memory_table(rows)
     if "train" in args.sections:
         text += "\n\n" + train_section.describe(args)

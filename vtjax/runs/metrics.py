@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
-from vtjax.cli import write_atomic
-from vtjax.runfolders import METRICS_CSV, METRICS_JSONL
+from vtjax.runs.files import write_atomic
+from vtjax.runs.folders import METRICS_CSV, METRICS_JSONL
 
 
 def _clean(value):

@@ -7,7 +7,7 @@ config and trainer, and the policy file (policy.npz: encoder and actor only).
     agent, step = load_policy(run_dir / POLICY_FILE, jax.eval_shape(trainer.init, key).agent)
     teacher, record = load_teacher("experiments/results/door/state")  # its best seed's policy
 
-Failures to find or read either raise `vtjax.checkpoint.CheckpointError`, naming the file.
+Failures to find or read either raise `vtjax.runs.checkpoint.CheckpointError`, naming the file.
 """
 
 from __future__ import annotations
@@ -23,10 +23,10 @@ import jax
 import numpy as np
 
 from vtjax.agents.drqv2 import policy_only
-from vtjax.checkpoint import CheckpointError, Checkpoints, leaf_name
 from vtjax.distill import Teacher
-from vtjax.runfolders import CHECKPOINT_DIR, EVAL_FILE, POLICY_FILE, best_seed, seed_dir
-from vtjax.runrecord import read_record
+from vtjax.runs.checkpoint import CheckpointError, Checkpoints, leaf_name
+from vtjax.runs.folders import CHECKPOINT_DIR, EVAL_FILE, POLICY_FILE, best_seed, seed_dir
+from vtjax.runs.record import read_record
 from vtjax.train import make_train
 
 
@@ -119,7 +119,7 @@ def _final_return(run_dir: pathlib.Path, seed: int) -> float | None:
 
 def load_teacher(run_dir: str | pathlib.Path, seed: int | None = None) -> tuple[Teacher, dict]:
     """A distillation teacher from a run folder: its config and the policy.npz of `seed` (default:
-    the seed with the best final evaluation return, `runfolders.best_seed`), with the record
+    the seed with the best final evaluation return, `folders.best_seed`), with the record
     a student's config.json keeps of it: {"run", "seed", "step", "policy_sha256", "config"}.
 
     CheckpointError, naming the file, when the folder, its config.json or the policy file is

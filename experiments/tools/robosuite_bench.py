@@ -1,9 +1,9 @@
-"""robosuite control steps/s: the original stack's baseline for `experiments/benchmark.py --robosuite`.
+"""robosuite control steps/s: the original stack's baseline for `experiments/tools/benchmark.py --robosuite`.
 
 Runs inside robosuite's own virtual environment (robosuite 1.5.2 with mujoco 3.3.7, which
 `benchmark.py` creates), never in vtjax's, and prints one JSON object on its last stdout line:
 
-    MUJOCO_GL=egl ~/.cache/vtjax/robosuite-venv/bin/python experiments/robosuite_bench.py \\
+    MUJOCO_GL=egl ~/.cache/vtjax/robosuite-venv/bin/python experiments/tools/robosuite_bench.py \\
         --env Lift --camera default --size 84 --seconds 5
 
 `--camera`: ``default`` renders one `--size` x `--size` RGB "agentview" camera per control

@@ -1,4 +1,4 @@
-"""experiments/benchmark.py's sections, one module each, and their registry: a section's
+"""experiments/tools/benchmark.py's sections, one module each, and their registry: a section's
 `run(runner, args)` appends its rows to the runner."""
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """DR Visual side by side: what robosuite's DomainRandomizationWrapper and vtjax's dr="visual"
 do to the same kind of frame (Lift / TactileLift, 84 px "agentview", a fresh episode's state).
 
-    python experiments/dr_compare.py                  # 64 episodes each, about 10 minutes on 2 cores
-    python experiments/dr_compare.py --episodes 256 --out experiments/results/dr_visual
+    python experiments/tools/dr_compare.py                  # 64 episodes each, about 10 minutes on 2 cores
+    python experiments/tools/dr_compare.py --episodes 256 --out experiments/results/dr_visual
 
 Each stack renders every episode's state twice, as the env made it and randomised, so each
 frame is measured against itself without randomisation (vtjax.render.frame_change): mean
@@ -10,8 +10,8 @@ absolute pixel change, near-black frames, the change of mean brightness and of t
 histogram, and the pixel shift of the task object's centre (Lift, TactileLift: the cube)
 between the nominal and the perturbed camera. Each part (lighting, colour, camera) is also drawn alone.
 
-robosuite runs in its own venv (created on first use as `experiments/benchmark.py --robosuite`
-does) through `experiments/robosuite_dr_frames.py`, twice: as robosuite 1.5.2 renders it (its
+robosuite runs in its own venv (created on first use as `experiments/tools/benchmark.py --robosuite`
+does) through `experiments/tools/robosuite_dr_frames.py`, twice: as robosuite 1.5.2 renders it (its
 texture draws never reach the offscreen context) and with the textures uploaded (what the
 wrapper intends). vtjax's frames come from TactileLift's env with its own DR Visual config and
 with each part alone; --vtjax-config adds rows for other magnitudes (FIELD=VALUE of
@@ -35,14 +35,15 @@ import jax
 import numpy as np
 
 from vtjax import render
+from vtjax.cli import Parser, UsageError, count, script_main
 from vtjax.config import MIN_IMAGE_SIZE, coerce, field_types
-from vtjax.cli import Parser, UsageError, count, enable_compilation_cache, script_main, write_atomic, write_json
 from vtjax.render import frame_change
+from vtjax.runs.files import enable_compilation_cache, write_atomic, write_json
 
 from bench import robosuite as robosuite_venv  # the robosuite venv lives there
 
 PROG = "dr_compare.py"
-ROOT = pathlib.Path(__file__).resolve().parent.parent
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 DEFAULT_OUT = ROOT / "experiments" / "results" / "dr_visual"
 PARTS = ("lighting", "color", "camera")
 ROBOSUITE_STACKS = {"robosuite": ["--upload-textures"], "robosuite_as_is": []}
@@ -147,7 +148,7 @@ def robosuite_frames(py: pathlib.Path, episodes: int, size: int, seed: int, extr
     """robosuite_dr_frames.py's .npz, run in robosuite's venv (EGL, else OSMesa)."""
     with tempfile.TemporaryDirectory() as tmp:
         path = pathlib.Path(tmp) / "frames.npz"
-        cmd = [str(py), str(ROOT / "experiments" / "robosuite_dr_frames.py"), "--episodes", str(episodes),
+        cmd = [str(py), str(ROOT / "experiments" / "tools" / "robosuite_dr_frames.py"), "--episodes", str(episodes),
                "--size", str(size), "--seed", str(seed), "--out", str(path), *extra]
         _, gl = robosuite_venv.run_in_venv(cmd, "robosuite_dr_frames.py")
         with np.load(path) as data:

@@ -27,11 +27,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vtjax._checks import check_positive_int
 from vtjax import render
-from vtjax.render import layout
+from vtjax._checks import check_positive_int
 from vtjax.agents import drqv2, frame_stack
 from vtjax.envs import panda
+from vtjax.render import layout
 from vtjax.train import env_frame
 
 TARGET_HEIGHT = 192  # pixels of each image in the GIF, at least (integer upscaling)

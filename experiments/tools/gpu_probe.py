@@ -1,6 +1,6 @@
 """Accelerator throughput probe: rendering, env steps, the DrQ-v2 update and the training loop.
 
-    python experiments/gpu_probe.py --out results.jsonl [--batch 1024,4096] [--profile DIR]
+    python experiments/tools/gpu_probe.py --out results.jsonl [--batch 1024,4096] [--profile DIR]
 
 Rows (one JSON object per line, written as they come, so a run cut short keeps its rows):
 
@@ -16,7 +16,7 @@ Rows (one JSON object per line, written as they come, so a run cut short keeps i
 
 With ``--profile DIR`` each update and chunk row is also traced (`jax.profiler`) and DIR gets
 a per-kernel table (``kernels_<row>.md``: device time by kernel, share, count). A measurement
-that runs out of memory is recorded as such. `experiments/benchmark.py` is the full
+that runs out of memory is recorded as such. `experiments/tools/benchmark.py` is the full
 (CPU-first) benchmark; this is the short list that is worth device time.
 """
 

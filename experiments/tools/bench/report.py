@@ -9,7 +9,7 @@ import platform
 import jax
 
 import vtjax
-from vtjax.runrecord import versions as package_versions
+from vtjax.runs.record import versions as package_versions
 
 from bench.agent import torch_available
 from bench.common import _fmt

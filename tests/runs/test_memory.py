@@ -1,4 +1,4 @@
-"""vtjax.memory: the train state's size against the device's free memory."""
+"""vtjax.runs.memory: the train state's size against the device's free memory."""
 
 import pathlib
 
@@ -6,9 +6,9 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from vtjax.errors import RunError
 from vtjax.config import TrainConfig, make_config
-from vtjax.memory import available_memory, check_memory, nbytes
+from vtjax.runs.errors import RunError
+from vtjax.runs.memory import available_memory, check_memory, nbytes
 
 
 class _Device:

@@ -38,9 +38,9 @@ def bench_distill_loop(num_envs: int, size: int, batch: int, every: int, chunk_s
 
     from vtjax import config as C
     from vtjax.distill import make_distill
-    from vtjax.policy import load_teacher
+    from vtjax.runs.policy import load_teacher
 
-    root = pathlib.Path(__file__).resolve().parents[1] / "results" / TEACHER_TASK / "state"
+    root = pathlib.Path(__file__).resolve().parents[2] / "results" / TEACHER_TASK / "state"
     teacher, record = load_teacher(root)
     agent = C.make_config("mp_drqv2", batch_size=batch, update_every_steps=every, num_seed_frames=0,
                           replay_capacity=max(64 * num_envs, 20_000))

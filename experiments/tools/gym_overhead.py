@@ -1,6 +1,6 @@
 """Overhead of the Gymnasium adapter (vtjax.gym) over the raw jitted batched step.
 
-    python experiments/gym_overhead.py --task door --sensors proprio --num-envs 64 --steps 200
+    python experiments/tools/gym_overhead.py --task door --sensors proprio --num-envs 64 --steps 200
 
 Times one control step of every env three ways on the same compiled program: `raw`, the
 adapter's `env.batch_step` called from Python with the state kept on the device (the result

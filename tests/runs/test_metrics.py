@@ -1,9 +1,9 @@
-"""vtjax.metrics: the metrics files after interrupted processes, and the TensorBoard rows."""
+"""vtjax.runs.metrics: the metrics files after interrupted processes, and the TensorBoard rows."""
 
 import csv
 import json
 
-from vtjax.metrics import Metrics, summary_row, write_row
+from vtjax.runs.metrics import Metrics, summary_row, write_row
 
 
 def _rows(folder):
