@@ -50,6 +50,18 @@ def best_seed(means: dict) -> int:
     return max(means, key=lambda s: (means[s], -s))
 
 
+def run_summary(finals: dict) -> dict:
+    """A run folder's eval.json: each seed's final evaluation ({seed: its eval.json}) in brief,
+    and their mean (the mean and spread of the seeds' mean returns)."""
+    returns = [f["return_mean"] for f in finals.values()]
+    mean, std = mean_and_std(returns)
+    return {"step": max(f["step"] for f in finals.values()), "seeds": list(finals),
+            "return_mean": mean, "return_std": std,
+            "success_rate": sum(f["success_rate"] for f in finals.values()) / len(finals),
+            "per_seed": {str(s): {k: f[k] for k in ("return_mean", "return_std", "success_rate", "contacts_mean")}
+                         for s, f in finals.items()}}
+
+
 def seed_dir(run_dir: str | pathlib.Path, seed: int) -> pathlib.Path:
     """A seed's folder in a run folder."""
     return pathlib.Path(run_dir) / f"seed_{seed}"

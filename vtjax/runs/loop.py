@@ -40,7 +40,7 @@ from vtjax.paper import PROTOCOL_DR
 from vtjax.runs import checkpoint as ckpt
 from vtjax.runs.errors import RunError
 from vtjax.runs.files import write_json
-from vtjax.runs.folders import EVAL_FILE, PROTOCOL_FILE, VIDEO_DIR, seed_dir
+from vtjax.runs.folders import EVAL_FILE, PROTOCOL_FILE, VIDEO_DIR, run_summary, seed_dir
 from vtjax.runs.guards import NonFinite, StopFlag, Stopped, first_nonfinite
 from vtjax.runs.memory import check_memory, gb, nbytes
 from vtjax.runs.metrics import (Metrics, eval_summary, evaluation_record, summary_row, tb_status, tensorboard_writer,
@@ -485,13 +485,7 @@ def _plan(folder_of: dict, record: dict | None, steps: int) -> tuple[dict, dict,
 
 def _write_summary(out: pathlib.Path, finals: dict) -> None:
     """The run folder's eval.json: each seed's final evaluation in brief, and their mean."""
-    returns = [f["return_mean"] for f in finals.values()]
-    write_json(out / EVAL_FILE, {
-        "step": max(f["step"] for f in finals.values()), "seeds": list(finals),
-        "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
-        "success_rate": float(np.mean([f["success_rate"] for f in finals.values()])),
-        "per_seed": {str(s): {k: f[k] for k in ("return_mean", "return_std", "success_rate", "contacts_mean")}
-                     for s, f in finals.items()}})
+    write_json(out / EVAL_FILE, run_summary(finals))
     for seed, f in finals.items():
         log(f"seed {seed}: final eval at step {f['step']}: return {f['return_mean']:.2f} ± {f['return_std']:.2f}, "
             f"success {f['success_rate']:.2f}")
