@@ -6,7 +6,8 @@
 
 - `loop`: the host loop (chunks, evaluations, checkpoints, metrics, signals) and `run`.
 - `record`: config.json, the run record (the one reader, `read_record`), and resume checks.
-- `folders`: the run-folder layout (file names) and reading finished runs.
+- `folders`: the run-folder layout (file names) and reading finished runs; `merge`: seeds trained
+  apart gathered into one run folder.
 - `checkpoint`, `policy`: orbax checkpoints of the train state; policy.npz of encoder and actor.
 - `metrics`, `videos`, `guards`, `memory`, `files`: rows and TensorBoard, films, non-finite and
   signal guards, the memory check, atomic writes and the compile cache.
