@@ -190,8 +190,10 @@ def test_image_vector_env_render_and_info():
 
 
 @pytest.mark.slow
-def test_overhead_benchmark_rows(capsys):
+def test_overhead_benchmark_rows(capsys, monkeypatch):
     # experiments/tools/gym_overhead.py at the smallest sizes: one row per mode, each against its reference.
+    # Its folder goes on the path for its sibling imports (bench.common), as when it runs as a script.
+    monkeypatch.syspath_prepend(str(ROOT / "experiments" / "tools"))
     spec = importlib.util.spec_from_file_location("gym_overhead", ROOT / "experiments" / "tools" / "gym_overhead.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

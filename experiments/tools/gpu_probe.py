@@ -12,7 +12,17 @@ Rows (one JSON object per line, written as they come, so a run cut short keeps i
   updates), then the compiled training chunk (TactileReach, camera + tactile + proprio, VTP MP,
   DrQ-v2's update ratio) in env steps/s and updates/s: per dtype with one seed, and with
   ``--train-seeds`` seeds in each ``--train-layouts`` layout of `vtjax.train.make_multi_seed`;
-* ``env``: physics-only, camera, tactile and full env control steps/s at the ``--batch`` sizes.
+* ``env``: physics-only control steps/s, camera images/s, tactile imprints/s (one per pad) and
+  full env control steps/s (TactileReach, 84 x 84, random actions) at the ``--batch`` sizes:
+  `benchmark.py`'s CPU rows (`bench/envs.py`) as they are, with their states carried
+  (``"states": "carried"``): a reset, untimed warm-up calls past the episode's start, then
+  timed calls that each start where the last ended; the render rows render the states that
+  follow the warm-up.
+
+Timing is `bench/common.py`'s, as in `benchmark.py`: each program compiled ahead of time
+(``compile_s``, with the memory check, not the first call's time), untimed warm-up calls, then
+timed calls, each blocked on its output (``per_s`` and the other rates from their mean); the
+update, env-step and chunk rows also carry their state from call to call.
 
 With ``--profile DIR`` each update and chunk row is also traced (`jax.profiler`) and DIR gets
 a per-kernel table (``kernels_<row>.md``: device time by kernel, share, count). A measurement
@@ -27,7 +37,6 @@ import collections
 import gzip
 import json
 import pathlib
-import time
 
 import vtjax
 import jax
@@ -37,21 +46,13 @@ from vtjax.agents import drqv2, frame_stack
 from vtjax.config import COMPUTE_DTYPES, TrainConfig, make_config
 from vtjax.train import MULTI_SEED_LAYOUTS, make_env, make_multi_seed, make_train, seed_map
 
-STEPS_PER_CALL = 10
+from bench import envs  # siblings in experiments/tools/: benchmark.py's env rows and timing
+from bench.common import timing
+
+ENV_TASK, ENV_POLICY, ENV_SIZE = "tactile_reach", "random", 84
+ENV_SECONDS = 2.0  # timed seconds per env row
 PROFILE_CALLS = 3  # traced calls per profiled row
 TOP_KERNELS = 30
-
-
-def timed(fn, *args, seconds=2.0):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(fn(*args))
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds or n < 3:
-        jax.block_until_ready(fn(*args))
-        n += 1
-    return compile_s, (time.perf_counter() - t0) / n
 
 
 def kernel_table(trace_dir: pathlib.Path, calls: int) -> tuple[list[dict], dict]:
@@ -110,30 +111,29 @@ def profiled(profile_dir: pathlib.Path | None, label: str, fn, args_fn, calls: i
     return {"profile": totals, "top": [(r["name"], round(100 * r["share"], 1)) for r in rows[:8]]}
 
 
-def env_rows(batch: int):
-    env = vtjax.make("tactile_reach", sensors=("camera", "tactile", "proprio"))
-    phys = vtjax.make("tactile_reach", sensors=("proprio",))
-    keys = jax.random.split(jax.random.key(0), batch)
-    states = jax.jit(jax.vmap(env.reset))(keys)
-    actions = jax.random.uniform(jax.random.key(1), (STEPS_PER_CALL, batch, env.action_size), minval=-1, maxval=1)
-
-    def rollout(e, step):
-        return jax.jit(lambda s, a: jax.lax.scan(lambda s, a_t: (step(e, s, a_t), None), s, a)[0])
-
+def env_rows(batch: int, size: int = ENV_SIZE, seconds: float = ENV_SECONDS, policy: str = ENV_POLICY,
+             task: str = ENV_TASK):
+    """Physics, camera, tactile and full env rows at `batch`: `bench/envs.py`'s carried rows
+    (`bench_physics`, `bench_render`, `bench_full_env`), in this probe's row format."""
     cases = {
-        "physics": (rollout(phys, lambda e, s, a: jax.vmap(e.step)(s, a)), (jax.jit(jax.vmap(phys.reset))(keys),
-                                                                             actions), batch * STEPS_PER_CALL),
-        "camera": (jax.jit(jax.vmap(lambda s: env.render(s)["rgb"])), (states,), batch),
-        "tactile": (jax.jit(jax.vmap(lambda s: env.imprints(s.data, s.info["sys"]))), (states,), batch),
-        "env camera+tactile+proprio": (rollout(env, lambda e, s, a: e.batch_step(s, a)), (states, actions),
-                                       batch * STEPS_PER_CALL),
+        "physics": lambda: envs.bench_physics(task, batch, seconds, policy),
+        "camera": lambda: envs.bench_render(task, batch, seconds, "camera", size, policy),
+        "tactile": lambda: envs.bench_render(task, batch, seconds, "tactile", size, policy),
+        "env camera+tactile+proprio": lambda: envs.bench_full_env(task, batch, seconds, size, policy),
     }
-    for name, (fn, args, per_call) in cases.items():
-        try:
-            compile_s, dt = timed(fn, *args)
-            yield {"what": name, "batch": batch, "per_s": per_call / dt, "compile_s": compile_s}
-        except Exception as e:  # noqa: BLE001  (out of memory is a result here)
-            yield {"what": name, "batch": batch, "error": f"{type(e).__name__}: {str(e)[:200]}"}
+    try:
+        for name, bench in cases.items():
+            row = {"what": name, "batch": batch, "task": task, "policy": policy, "states": "carried"}
+            if name != "physics":
+                row["image_size"] = size
+            try:
+                r = bench()
+                row.update(per_s=r["rate"], unit=r["unit"], compile_s=r["compile_s"], note=r["note"])
+            except Exception as e:  # noqa: BLE001  (out of memory is a result here)
+                row["error"] = f"{type(e).__name__}: {str(e)[:200]}"
+            yield row
+    finally:
+        envs.trajectory_states.cache_clear()  # the render rows' states: not held through later rows
 
 
 LAYOUTS = ("one", "vmap", "lax.map", "seed_map")
@@ -185,37 +185,36 @@ def update_rows(seeds: int = 2, batch: int = 256, layouts=LAYOUTS, dtypes=("floa
             name = "update 1 seed" if layout == "one" else f"update {seeds} seeds {layout}"
             fn, args, n = cases[layout]
             state, key = args()
-            state = jax.tree.map(jnp.copy, state)
-            t0 = time.perf_counter()
-            state = jax.block_until_ready(fn(state, key))
-            compile_s = time.perf_counter() - t0
-            calls, t0 = 0, time.perf_counter()
-            while time.perf_counter() - t0 < 3.0 or calls < 5:
-                state = fn(state, key)
-                calls += 1
-            jax.block_until_ready(state)
-            dt = (time.perf_counter() - t0) / calls
-            row = {"what": name, "dtype": dtype, "batch": batch, "per_s": n * UPDATES_PER_CALL / dt,
-                   "compile_s": compile_s, "note": "updates/s summed over seeds"}
-            holder = [state]
+            state = jax.tree.map(jnp.copy, state)  # donated: `one` and `agents` serve the next layouts
+            t = timing(fn, state, key, seconds=3.0, min_calls=5, carry=True)
+            row = {"what": name, "dtype": dtype, "batch": batch, "per_s": n * UPDATES_PER_CALL / t.per_call,
+                   "compile_s": t.compile_s, "note": "updates/s summed over seeds"}
+            holder = [t.out]
 
             def again():
-                holder[0] = fn(holder[0], key)
+                holder[0] = t.compiled(holder[0], key)
                 return holder[0]
             row.update(profiled(profile_dir, f"update_{layout}_{dtype}", again, lambda: ()))
             yield row
 
 
 def env_step_row(num_envs: int, chunk_steps: int, profile_dir=None) -> dict:
-    """The env step alone (camera + tactile + proprio) at `num_envs`: the iteration's non-update part."""
+    """The env step alone (camera + tactile + proprio) at `num_envs`: the iteration's non-update
+    part, `chunk_steps` steps a call, each call going on from the states the last one left."""
     env = make_env(TrainConfig(num_envs=num_envs, chunk_steps=chunk_steps))
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), num_envs))
     actions = jax.random.uniform(jax.random.key(1), (chunk_steps, num_envs, env.action_size), minval=-1, maxval=1)
     steps = jax.jit(lambda s, a: jax.lax.scan(lambda s, a_t: (env.batch_step(s, a_t), None), s, a)[0])
-    compile_s, dt = timed(steps, states, actions)
-    row = {"what": "env step alone (camera+tactile+proprio)", "batch": num_envs,
-           "per_s": num_envs * chunk_steps / dt, "ms_per_iteration": 1e3 * dt / chunk_steps, "compile_s": compile_s}
-    row.update(profiled(profile_dir, f"env_step_{num_envs}", steps, lambda: (states, actions)))
+    t = timing(steps, states, actions, seconds=2.0, min_calls=3, carry=True)
+    row = {"what": "env step alone (camera+tactile+proprio)", "batch": num_envs, "states": "carried",
+           "per_s": num_envs * chunk_steps / t.per_call, "ms_per_iteration": 1e3 * t.per_call / chunk_steps,
+           "compile_s": t.compile_s}
+    holder = [t.out]
+
+    def again():
+        holder[0] = t.compiled(holder[0], actions)
+        return holder[0]
+    row.update(profiled(profile_dir, f"env_step_{num_envs}", again, lambda: ()))
     return row
 
 
@@ -229,24 +228,17 @@ def chunk_row(num_envs: int, dtype: str, seeds: int, layout: str, chunk_steps: i
         init, chunk = (lambda k: multi.init(jax.random.split(k, seeds))), multi.train_chunk
     else:
         init, chunk = trainer.init, trainer.train_chunk
-    t0 = time.perf_counter()
-    ts, summary = chunk(init(jax.random.key(0)))
-    jax.block_until_ready(summary)
-    compile_s = time.perf_counter() - t0
-    times, updates = [], 0.0
-    for _ in range(4):
-        t0 = time.perf_counter()
-        ts, summary = chunk(ts)
-        updates = float(jnp.sum(summary["updates"]))  # blocks
-        times.append(time.perf_counter() - t0)
-    dt = sorted(times)[len(times) // 2]
+    # A warm-up chunk, then 4 timed, each going on from the train state the last one left.
+    t = timing(chunk, init(jax.random.key(0)), seconds=0.0, min_calls=4, carry=lambda out: out[0])
+    ts, summary = t.out
+    updates, dt, compile_s = float(jnp.sum(summary["updates"])), t.per_call, t.compile_s  # the last chunk's updates
     row = {"what": f"train chunk TactileReach VTP MP, {seeds} seed(s)" + (f" {layout}" if seeds > 1 else ""),
            "dtype": dtype, "num_envs": num_envs, "seeds": seeds, "env_steps_per_s": seeds * num_envs * chunk_steps / dt,
            "updates_per_s": updates / dt, "ms_per_iteration": 1e3 * dt / chunk_steps, "compile_s": compile_s}
     holder = [ts]
 
     def again():
-        holder[0], out = chunk(holder[0])
+        holder[0], out = t.compiled(holder[0])
         return out
     label = f"chunk_{num_envs}_{dtype}" + (f"_{seeds}{layout}" if seeds > 1 else "")
     row.update(profiled(profile_dir, label, again, lambda: (), calls=1))

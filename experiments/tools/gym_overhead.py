@@ -6,19 +6,24 @@ Times one control step of every env three ways on the same compiled program: `ra
 adapter's `env.batch_step` called from Python with the state kept on the device (the result
 blocked on each step, as any host loop must); `numpy`, `VectorEnv.step` with NumPy actions
 and NumPy observations, rewards, flags and info out; `torch`, the same with torch tensors in
-and out through DLPack. The modes are timed in turn within each round. With `--playground`, two more rows on programs of their own: `advance`,
-the vmapped task-env step (`env.unwrapped.step`: no auto-reset, what Playground's interface asks for),
-and `playground`, the vmapped step of `vtjax.playground`'s MjxEnv adapter; their difference is
-the adapter's (overhead_ms against `advance`). Prints one JSON line per mode: median ms per
-step over the steps.
+and out through DLPack. With `--playground`, two more rows on programs of their own:
+`advance`, the vmapped task-env step (`env.unwrapped.step`: no auto-reset, what Playground's
+interface asks for), and `playground`, the vmapped step of `vtjax.playground`'s MjxEnv
+adapter; their difference is the adapter's (overhead_ms against `advance`).
+
+Timing is `bench/common.py`'s, the benchmarks' own: after 3 untimed calls of each mode, the
+modes are timed in turn within each of `--steps` rounds (`alternate`, each call timed by
+`once`), so a drift in the machine's speed falls on all of them alike; each mode steps on
+from the states its last step left. Prints one JSON line per mode: median ms per step over
+the steps.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import platform
-import time
 
 import vtjax  # noqa: F401  (sets CPU XLA flags before jax starts)
 import jax
@@ -26,19 +31,18 @@ import numpy as np
 
 import vtjax.gym as vgym
 
+from bench.common import alternate, once  # a sibling in experiments/tools/: the benchmarks' timing
+
+WARMUP_CALLS = 3  # untimed calls of each mode before the rounds
+
 
 def _interleaved_medians(fns: dict, steps: int) -> dict:
     """{mode: median ms per call}: each round calls every mode once, so a drift in the machine's
     speed (a shared CPU, frequency changes) falls on all modes alike."""
-    times = {mode: [] for mode in fns}
-    for fn in fns.values():  # warm-up
-        for _ in range(3):
+    for fn in fns.values():
+        for _ in range(WARMUP_CALLS):
             fn()
-    for _ in range(steps):
-        for mode, fn in fns.items():
-            t = time.perf_counter()
-            fn()
-            times[mode].append(time.perf_counter() - t)
+    times = alternate({mode: functools.partial(once, fn) for mode, fn in fns.items()}, steps, log=None)
     return {mode: 1e3 * float(np.median(ts)) for mode, ts in times.items()}
 
 
@@ -75,9 +79,7 @@ def main(argv=None) -> list[dict]:
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (n, k)).astype(np.float32)
     vec.reset(seed=0)
-    t = time.perf_counter()
-    vec.step(actions)  # compiles (or loads) the step
-    compile_s = time.perf_counter() - t
+    compile_s = once(lambda: vec.step(actions))  # compiles (or loads) the step
     device_actions = jax.numpy.asarray(actions)
     state = {"s": vec.state}
 

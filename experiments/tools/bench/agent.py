@@ -11,7 +11,7 @@ import numpy as np
 
 import vtjax
 
-from bench.common import FULL_SENSORS, _timed, repeat
+from bench.common import FULL_SENSORS, repeat, timed
 
 # Agent configurations: (agent variant, sensors).
 AGENT_CONFIGS = {
@@ -97,8 +97,8 @@ def bench_agent_update(config_name: str, batch: int, size: int, updates_per_call
             return s, metrics["critic_loss"]
         return jax.lax.scan(one, state, jax.random.split(key, updates_per_call))[0]
 
-    compile_s, per_call = _timed(jax.jit(run, donate_argnums=0), state, data, jax.random.key(1),
-                                 seconds=seconds, carry=True)
+    compile_s, per_call = timed(jax.jit(run, donate_argnums=0), state, data, jax.random.key(1),
+                                seconds=seconds, carry=True)
     return {"rate": updates_per_call / per_call, "unit": "updates/s", "compile_s": compile_s,
             "note": f"{describe_agent_input(spec, config.frame_stack, config.fusion)}; "
                     f"compile: scan of {updates_per_call} update(s)"}

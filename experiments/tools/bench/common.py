@@ -1,11 +1,14 @@
-"""What every section shares: compile with the memory check, timed calls, the row runner and
-the markdown table of rows."""
+"""What every section, and gpu_probe.py and gym_overhead.py, share: compile with the memory
+check, timed calls (`timing`, `timed`, `repeat`, `once`, `alternate`), the row runner and the
+markdown table of rows. Those tools time through these, with no clock code of their own."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import pathlib
 import time
+from typing import Any, Callable, TypeVar
 
 import jax
 
@@ -16,6 +19,7 @@ from hostmem import host_peak_mb, reset_host_peak  # a sibling module, shared wi
 ROOT = pathlib.Path(__file__).resolve().parents[3]
 STEPS_PER_CALL = 10  # control steps per jitted call (a lax.scan), as a training loop does
 FULL_SENSORS = ("camera", "tactile", "proprio")
+T = TypeVar("T")
 
 
 def device_peak_mb() -> float | None:
@@ -70,30 +74,78 @@ def _call(fn, *args):
     return jax.block_until_ready(compiled(*args))
 
 
-def repeat(call, seconds: float) -> tuple[int, float]:
-    """(calls, seconds elapsed) of `call()` repeated until `seconds` have passed, once at least."""
+def once(call) -> float:
+    """Seconds of one `call()` (which blocks on its own results)."""
+    t0 = time.perf_counter()
+    call()
+    return time.perf_counter() - t0
+
+
+def repeat(call, seconds: float, min_calls: int = 1) -> tuple[int, float]:
+    """(calls, seconds elapsed) of `call()` repeated until `seconds` have passed and `min_calls`
+    calls (one at least) are done."""
     n, t0 = 0, time.perf_counter()
     while True:
         call()
         n += 1
         elapsed = time.perf_counter() - t0
-        if elapsed >= seconds:
+        if elapsed >= seconds and n >= min_calls:
             return n, elapsed
 
 
-def _timed(fn, *args, seconds: float, carry: bool = False):
-    """(compile s, s per call). With `carry`, each call's output is the next call's first argument."""
+def alternate(calls: dict[str, Callable[[], T]], rounds: int,
+              log=functools.partial(print, flush=True)) -> dict[str, list[T]]:
+    """results[name] = [result of round 1, ...]: each call once per round, in their order, so a
+    drift in the machine's speed (a shared CPU, frequency changes) falls on all of them alike.
+    `log` (None: silent) gets a line per round."""
+    results = {name: [] for name in calls}
+    for r in range(rounds):
+        for name, call in calls.items():
+            results[name].append(call())
+        if log is not None:
+            log(f"round {r + 1}/{rounds}: " + ", ".join(f"{n} {v[-1]:,.1f}" for n, v in results.items()))
+    return results
+
+
+@dataclasses.dataclass(frozen=True)
+class Timing:
+    """What `timing` measured, and what later calls of the same program need."""
+
+    compile_s: float  # ahead-of-time compile seconds (not the first call's)
+    per_call: float  # seconds per timed call, each call blocked on its output
+    calls: int  # timed calls
+    out: Any  # the last call's output (with `carry`: the state to go on from)
+    compiled: Any  # the compiled program (a profile's calls reuse it rather than compile again)
+
+
+def timing(fn, *args, seconds: float, min_calls: int = 1, warmup: int = 1, carry=False) -> Timing:
+    """`fn` compiled for `args` (`_compile`: with the memory check), `warmup` untimed calls,
+    then calls until `seconds` have passed and `min_calls` are done, each blocked on its output.
+
+    `carry`: False, every call gets `args`; True, each call's output is the next call's first
+    argument (a donated state goes on from where the last call left it); a function, each
+    call's first argument is `carry(output)` (e.g. `lambda out: out[0]` where `fn` returns
+    (state, summary))."""
     compiled, compile_s = _compile(fn, *args)
-    state = {"args": args}
+    next_first = (lambda out: out) if carry is True else carry
+    state = {"args": args, "out": None}
 
     def call():
         out = jax.block_until_ready(compiled(*state["args"]))
-        if carry:
-            state["args"] = (out,) + state["args"][1:]
+        state["out"] = out
+        if next_first:
+            state["args"] = (next_first(out),) + state["args"][1:]
 
-    call()  # warm-up
-    n, elapsed = repeat(call, seconds)
-    return compile_s, elapsed / n
+    for _ in range(warmup):
+        call()
+    n, elapsed = repeat(call, seconds, min_calls)
+    return Timing(compile_s, elapsed / n, n, state["out"], compiled)
+
+
+def timed(fn, *args, seconds: float, min_calls: int = 1, carry=False) -> tuple[float, float]:
+    """(compile s, s per call) of `timing` (one warm-up call)."""
+    t = timing(fn, *args, seconds=seconds, min_calls=min_calls, carry=carry)
+    return t.compile_s, t.per_call
 
 
 @dataclasses.dataclass

@@ -6,7 +6,7 @@ from __future__ import annotations
 import jax
 
 from bench.agent import bench_agent_update, describe_agent_input, update_inputs
-from bench.common import _call, _compile, _timed, repeat
+from bench.common import _call, _compile, repeat, timed
 
 TEACHER_TASK = "door"  # the loop row's teacher: experiments/results/door/state, its best seed
 
@@ -23,8 +23,8 @@ def bench_bc_update(config_name: str, batch: int, size: int, updates_per_call: i
             return s, metrics["bc_loss"]
         return jax.lax.scan(one, state, jax.random.split(key, updates_per_call))[0]
 
-    compile_s, per_call = _timed(jax.jit(run, donate_argnums=0), state, data, jax.random.key(1),
-                                 seconds=seconds, carry=True)
+    compile_s, per_call = timed(jax.jit(run, donate_argnums=0), state, data, jax.random.key(1),
+                                seconds=seconds, carry=True)
     rate = updates_per_call / per_call
     return {"rate": rate, "unit": "updates/s", "compile_s": compile_s,
             "note": f"{1000 / rate:.0f} ms/update; {describe_agent_input(spec, config.frame_stack, config.fusion)}; "

@@ -13,7 +13,7 @@ import mujoco
 import vtjax
 from vtjax.envs import scripted
 
-from bench.common import FULL_SENSORS, STEPS_PER_CALL, _call, _compile, _timed, repeat
+from bench.common import FULL_SENSORS, STEPS_PER_CALL, _call, _compile, repeat, timed
 
 ENV_PREFIX = "env camera+tactile+proprio"  # the env section's rows
 WARMUP_STEPS = 50  # control steps before timing: past an episode's start (arm at home, no contact)
@@ -128,7 +128,7 @@ def bench_render(task: str, batch: int, seconds: float, what: str, size: int = 8
     else:
         one = jax.vmap(lambda s: env.imprints(s.data, s.info["sys"]))
         per_call = batch * STEPS_PER_CALL * len(env.pad_geoms)
-    compile_s, dt = _timed(lambda s: jax.lax.map(one, s), states, seconds=seconds)
+    compile_s, dt = timed(lambda s: jax.lax.map(one, s), states, seconds=seconds)
     unit = "images/s" if what == "camera" else "imprints/s"
     return {"rate": per_call / dt, "unit": unit, "compile_s": compile_s,
             "note": f"the {STEPS_PER_CALL} states after {WARMUP_STEPS} control steps of {policy} actions"}

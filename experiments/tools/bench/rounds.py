@@ -8,7 +8,6 @@ task's carried env, then robosuite Door, and a ratio is taken per round before i
 
 from __future__ import annotations
 
-import functools
 import json
 import statistics
 import subprocess
@@ -18,23 +17,12 @@ import jax
 
 import vtjax
 
-from bench.common import FULL_SENSORS, STEPS_PER_CALL
+from bench.common import FULL_SENSORS, STEPS_PER_CALL, alternate
 from bench.envs import ENV_PREFIX, policy_actions, prepare, rollout, start, window
 from bench.robosuite import _failed, bench_robosuite, ensure_robosuite_venv
 
 # The robosuite env each task is compared with, besides Lift (the target's baseline).
 OWN_ROBOSUITE = {"door": "Door"}
-
-
-def alternate(windows: dict[str, Callable[[], float]], rounds: int,
-              log=functools.partial(print, flush=True)) -> dict[str, list[float]]:
-    """rates[name] = [rate of round 1, ...]: each window once per round, in their order."""
-    rates = {name: [] for name in windows}
-    for r in range(rounds):
-        for name, timed in windows.items():
-            rates[name].append(timed())
-        log(f"round {r + 1}/{rounds}: " + ", ".join(f"{n} {v[-1]:,.1f}" for n, v in rates.items()))
-    return rates
 
 
 def spread(values: list[float]) -> tuple[float, float, float]:
