@@ -56,6 +56,13 @@ def test_merged_seeds_read_like_the_same_seeds_trained_together(runs, tmp_path):
         joint_rows = folders.read_run(runs / "together").curves()
         assert merged_rows == joint_rows
     assert (out / "videos" / "same_seed3_ep0.gif").read_bytes() == b"GIF89a"
+    assert record["protocol_episodes"] == 0  # the sources agree
+    # A seed trained without its protocols merges with one that has them; each keeps its own.
+    loop.run(_cfg(), tmp_path / "p2", seeds=(6,), opts=OPTS, builders=FAKE)
+    raw = json.loads((tmp_path / "p2" / "config.json").read_text())
+    (tmp_path / "p2" / "config.json").write_text(json.dumps({**raw, "protocol_episodes": 2}))
+    mixed = merge_runs([runs / "s0", tmp_path / "p2"], tmp_path / "mixed")
+    assert "protocol_episodes" not in mixed and [m["protocol_episodes"] for m in mixed["merged_from"]] == [0, 2]
     assert not (tmp_path / "merged.merging").exists()
 
 
@@ -68,11 +75,6 @@ def test_what_cannot_be_merged_is_refused_and_nothing_is_written(runs, tmp_path)
     loop.run(_cfg(horizon=20), tmp_path / "h20", seeds=(5,), opts=OPTS, builders=FAKE)
     with pytest.raises(RunError, match=r"differ beyond the seed: horizon: 10 -> 20"):
         merge_runs([runs / "s0", tmp_path / "h20"], out)
-    loop.run(_cfg(), tmp_path / "p2", seeds=(6,), opts=OPTS, builders=FAKE)
-    record = json.loads((tmp_path / "p2" / "config.json").read_text())
-    (tmp_path / "p2" / "config.json").write_text(json.dumps({**record, "protocol_episodes": 2}))
-    with pytest.raises(RunError, match=r"protocol_episodes: 0 -> 2"):
-        merge_runs([runs / "s0", tmp_path / "p2"], out)
     with pytest.raises(RunError, match=r"cannot merge .*absent: no run folder"):
         merge_runs([runs / "s0", tmp_path / "absent"], out)
     unfinished = tmp_path / "unfinished"

@@ -6,8 +6,9 @@ Each source is a finished run folder of the same config (its seed aside) and the
 options that change what its files hold (protocol episodes, a student's teacher). The new folder
 has run.py's layout, as if the seeds had trained together: each source's `seed_<n>/` copied
 whole, their `videos/`, a config.json whose "seeds" are the union (the config's seed the first)
-and whose "merged_from" names each source with its command, commit, host and versions, and the
-run's eval.json computed as the loop computes it. Nothing is written unless every check passes,
+and whose "merged_from" names each source with its command, commit, host, versions and
+protocol episodes (kept at the top too where all agree), and the run's eval.json computed as
+the loop computes it. Nothing is written unless every check passes,
 and nothing is overwritten: the new folder must be absent or empty.
 """
 
@@ -27,9 +28,10 @@ from vtjax.runs.folders import CONFIG_FILE, EVAL_FILE, VIDEO_DIR, run_summary, s
 from vtjax.runs.record import check_new_folder, now, read_record
 
 # Options whose difference would make the seeds' files mean different things.
-SAME_OPTIONS = ("protocol_episodes", "distill")
-# What "merged_from" keeps of each source's record.
-SOURCE_FIELDS = ("command", "git", "host", "versions", "created", "resumed")
+SAME_OPTIONS = ("distill",)
+# What "merged_from" keeps of each source's record. protocol_episodes too: a seed trained
+# without its protocols (a GPU run that leaves them to evaluate.py) merges with one that has them.
+SOURCE_FIELDS = ("command", "git", "host", "versions", "created", "resumed", "protocol_episodes")
 
 
 def merge_runs(sources, out) -> dict:
@@ -72,8 +74,10 @@ def merge_runs(sources, out) -> dict:
               "merged_from": [{"path": str(rec.path), "seeds": list(rec.seeds), **{k: rec.data[k] for k in SOURCE_FIELDS
                                                                                   if k in rec.data}}
                               for rec in records]}
-    for key in SOURCE_FIELDS:
-        record.pop(key, None)  # each source's own, kept under merged_from
+    for key in SOURCE_FIELDS:  # each source's own, kept under merged_from
+        agreed = key == "protocol_episodes" and len({json.dumps(rec.data.get(key)) for rec in records}) == 1
+        if not agreed:
+            record.pop(key, None)
     # Built beside `out` and renamed into place, so a failure leaves no half-merged folder.
     tmp = out.with_name(out.name + ".merging")
     shutil.rmtree(tmp, ignore_errors=True)
