@@ -48,7 +48,7 @@ from vtjax.paper import PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS
 from vtjax.runs.files import enable_compilation_cache, write_atomic, write_json
 from vtjax.runs.folders import EVALUATION_FILE, VIDEO_DIR, best_seed, seed_dir
 from vtjax.runs.metrics import evaluation_record
-from vtjax.runs.policy import load_policy
+from vtjax.runs.policy import has_agent, seed_agent
 
 PROG = "evaluate.py"
 CSV_FILE = "evaluation.csv"
@@ -111,19 +111,8 @@ def load_run(run_dir: pathlib.Path) -> LoadedRun:
 
     # A seed's agent comes from its newest checkpoint, else (a run with --checkpoint-every 0, or
     # cut short before its first checkpoint) from the policy.npz of its newest evaluation.
-    found, missing = {}, []  # found: seed -> (folder, whether a checkpoint holds it)
-    for seed, d in dirs.items():
-        step = None
-        if (d / ckpt.CHECKPOINT_DIR).is_dir():
-            try:
-                with ckpt.Checkpoints(d / ckpt.CHECKPOINT_DIR, create=False) as c:
-                    step = c.latest_step()
-            except ckpt.CheckpointError as e:
-                raise UsageError(str(e)) from None
-        if step is not None or (d / ckpt.POLICY_FILE).is_file():
-            found[seed] = (d, step is not None)
-        else:
-            missing.append(seed)
+    found = [s for s, d in dirs.items() if has_agent(d)]
+    missing = [s for s in seeds if s not in found]
     if not found:
         where = ", ".join(str(d / ckpt.CHECKPOINT_DIR) for d in dirs.values())
         raise UsageError(f"no checkpoint to evaluate in {run_dir} (looked in {where}, and for {ckpt.POLICY_FILE}); "
@@ -134,17 +123,11 @@ def load_run(run_dir: pathlib.Path) -> LoadedRun:
         raise UsageError(f"{run_dir / ckpt.CONFIG_FILE}: {e}") from None
     template = jax.eval_shape(trainer.init, jax.random.key(0)).agent
     agents, steps = {}, {}
-    for seed, (d, checkpointed) in found.items():
+    for seed in found:
         try:
-            if checkpointed:
-                with ckpt.Checkpoints(d / ckpt.CHECKPOINT_DIR, create=False) as c:
-                    agent, meta = c.restore_agent(template)
-                step = int(meta["step"])
-            else:
-                agent, step = load_policy(d / ckpt.POLICY_FILE, template)
+            agents[seed], steps[seed] = seed_agent(dirs[seed], template)
         except ckpt.CheckpointError as e:
             raise UsageError(str(e)) from None
-        agents[seed], steps[seed] = agent, step
     return LoadedRun(run_dir, record, cfg, trainer, agents, steps, missing)
 
 

@@ -189,13 +189,18 @@ def update_rows(seeds: int = 2, batch: int = 256, layouts=LAYOUTS, dtypes=("floa
             t = timing(fn, state, key, seconds=3.0, min_calls=5, carry=True)
             row = {"what": name, "dtype": dtype, "batch": batch, "per_s": n * UPDATES_PER_CALL / t.per_call,
                    "compile_s": t.compile_s, "note": "updates/s summed over seeds"}
-            holder = [t.out]
-
-            def again():
-                holder[0] = t.compiled(holder[0], key)
-                return holder[0]
-            row.update(profiled(profile_dir, f"update_{layout}_{dtype}", again, lambda: ()))
+            row.update(profiled(profile_dir, f"update_{layout}_{dtype}", _going_on(t, key), lambda: ()))
             yield row
+
+
+def _going_on(t, *rest):
+    """A call of `t`'s compiled program that goes on from its last output (a profile's calls)."""
+    holder = [t.out]
+
+    def again():
+        holder[0] = t.compiled(holder[0], *rest)
+        return holder[0]
+    return again
 
 
 def env_step_row(num_envs: int, chunk_steps: int, profile_dir=None) -> dict:
@@ -209,12 +214,7 @@ def env_step_row(num_envs: int, chunk_steps: int, profile_dir=None) -> dict:
     row = {"what": "env step alone (camera+tactile+proprio)", "batch": num_envs, "states": "carried",
            "per_s": num_envs * chunk_steps / t.per_call, "ms_per_iteration": 1e3 * t.per_call / chunk_steps,
            "compile_s": t.compile_s}
-    holder = [t.out]
-
-    def again():
-        holder[0] = t.compiled(holder[0], actions)
-        return holder[0]
-    row.update(profiled(profile_dir, f"env_step_{num_envs}", again, lambda: ()))
+    row.update(profiled(profile_dir, f"env_step_{num_envs}", _going_on(t, actions), lambda: ()))
     return row
 
 

@@ -44,6 +44,16 @@ def test_agent_section_flax_and_torch():
     else:
         assert all(r["status"] == "skipped" and "torch not installed" in r["note"] for r in torch_rows)
     assert "| agent |" in text  # the per-section memory table
+    # The FLOP rate beside the cores' own: a dense-matmul row, and the update's FLOPs at least the
+    # camera encoder's four VALID 3x3 convolutions (32 channels; stride 2, then 1) forward on obs
+    # and next obs, counted by hand.
+    (matmul,) = _rows(rows, "agent matmul float32")
+    assert matmul["rate"] > 0 and matmul["unit"] == "GFLOP/s"
+    sides = [(16 - 3) // 2 + 1]
+    sides += [sides[-1] - 2, sides[-1] - 4, sides[-1] - 6]
+    camera_forward = 2 * 4 * 9 * (sides[0] ** 2 * 32 * 9 + sum(h * h * 32 * 32 for h in sides[1:]))
+    assert flax["flops"] >= 2 * camera_forward
+    assert "GFLOP per update" in flax["note"] and "of this machine's dense float32 matmul rate" in text
 
 
 def test_agent_section_without_torch(monkeypatch):

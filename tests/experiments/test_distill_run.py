@@ -15,6 +15,7 @@ import pytest
 from .conftest import EVAL_TINY, ROOT, TINY, assert_usage_error, call, load_script
 from vtjax import config as config_lib
 from vtjax.agents import drqv2
+from vtjax.runs import checkpoint as ckpt
 from vtjax.runs import folders, policy
 
 run = load_script("run")
@@ -64,6 +65,13 @@ def test_a_student_loads_and_evaluates_like_any_pixel_run(student_run, tmp_path)
     assert step == loaded.step == 40
     assert jax.tree.all(jax.tree.map(lambda a, b: bool(np.array_equal(a, b)), saved.params,
                                      drqv2.policy_only(loaded.agent).params))
+    bare = tmp_path / "no_checkpoints"  # as run.py --checkpoint-every 0 leaves a run
+    shutil.copytree(folder, bare, ignore=shutil.ignore_patterns("checkpoints"))
+    from_policy = policy.load_agent(bare)
+    assert from_policy.step == 40 and jax.tree.all(jax.tree.map(lambda a, b: bool(np.array_equal(a, b)),
+                                                                saved.params, from_policy.agent.params))
+    with pytest.raises(ckpt.CheckpointError):
+        policy.load_agent(bare, step=40)  # a step asks for a checkpoint
     copy = tmp_path / "student"
     shutil.copytree(folder, copy)
     rc, out, err = call(evaluate.main, [copy, *EVAL_TINY])

@@ -64,11 +64,14 @@ def test_plots_of_the_committed_results(tmp_path):
         _png(p)
     assert snapshot(results) == before
     runs = plots.find_runs(results)
-    assert sorted(r.column or r.variant for r in runs) == ["state_drqv2", "tp_mp", "vp_mp", "vtp_mp", "vtp_tac_gate"]
+    name = lambda r: (r.column or r.variant) + (" distilled" if r.distilled else "")  # noqa: E731
+    assert sorted(map(name, runs)) == ["state_drqv2", "tp_mp", "vp_mp", "vtp_mp", "vtp_mp distilled", "vtp_tac_gate"]
     # evaluations per seed: every 10k steps to 100k; the VTP seed-1 runs were cut short at 90k / 98k;
-    # the state run evaluates at the first 8,000-step chunk end past each 10k, from 16k to 104k
-    assert {r.column or r.variant: [len(c.eval_steps) for c in r.curves()] for r in runs} == {
-        "tp_mp": [11], "vp_mp": [11], "vtp_mp": [11, 10, 11], "vtp_tac_gate": [11, 10, 11], "state_drqv2": [10, 10, 10]}
+    # the state run evaluates at the first 8,000-step chunk end past each 10k, from 16k to 104k; the
+    # students every 10k to 40k
+    assert {name(r): [len(c.eval_steps) for c in r.curves()] for r in runs} == {
+        "tp_mp": [11], "vp_mp": [11], "vtp_mp": [11, 10, 11], "vtp_tac_gate": [11, 10, 11], "state_drqv2": [10, 10, 10],
+        "vtp_mp distilled": [4, 4, 4]}
 
 
 def test_bad_input_is_refused_and_writes_nothing(evaluated_run, tmp_path):

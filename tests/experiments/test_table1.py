@@ -83,8 +83,8 @@ def test_the_committed_results_give_the_committed_table(tmp_path, monkeypatch):
     """experiments/results/ (run folders) reproduce table1.md / .csv / _long.csv byte for byte
     with the README's command, and the VTP MP Training cell is every seed's final episodes pooled."""
     monkeypatch.chdir(ROOT)
-    rc, out, err = call(table1.main, ["experiments/results", "--tasks", "tactile_reach", "--columns",
-                                      "vp_mp,vtp_mp,vtp_tac_gate,tp_mp", "--out", tmp_path / "table1"])
+    rc, out, err = call(table1.main, ["experiments/results", "--columns", "vp_mp,vtp_mp,vtp_tac_gate,tp_mp",
+                                      "--out", tmp_path / "table1"])
     assert rc == 0, err
     for name in ("table1.md", "table1.csv", "table1_long.csv"):
         assert (tmp_path / name).read_text() == (ROOT / "experiments/results" / name).read_text(), name

@@ -1,5 +1,6 @@
-"""A trained agent outside its training run: the agent of a run folder's checkpoint with its
-config and trainer, and the policy file (policy.npz: encoder and actor only).
+"""A trained agent outside its training run: the agent of a run folder's checkpoint (or, without
+one, its policy file) with its config and trainer, and the policy file (policy.npz: encoder and
+actor only).
 
     loaded = load_agent("runs/mine", seed=1)                       # config, trainer, agent, step
     result = loaded.trainer.evaluate(loaded.agent, jax.random.key(0))
@@ -38,8 +39,9 @@ class LoadedAgent(NamedTuple):
 
 
 def load_agent(run_dir: str | pathlib.Path, step: int | None = None, seed: int | None = None) -> LoadedAgent:
-    """The agent of a run folder's newest checkpoint (or `step`) of `seed` (needed only when the
-    run has several seeds), with its config and a trainer.
+    """The agent of a run folder's `seed` (needed only when the run has several seeds), with its
+    config and a trainer: from its newest checkpoint (or `step`'s), or, for a run that keeps no
+    checkpoints (run.py --checkpoint-every 0), from the policy.npz of its newest evaluation.
 
         loaded = load_agent("runs/tactile_reach-mp_drqv2-20250101-120000")
         result = loaded.trainer.evaluate(loaded.agent, jax.random.key(0))   # per-episode arrays
@@ -54,9 +56,33 @@ def load_agent(run_dir: str | pathlib.Path, step: int | None = None, seed: int |
     cfg = rec.seed_config(seed)
     trainer = make_train(cfg)
     template = jax.eval_shape(trainer.init, jax.random.key(cfg.seed)).agent
-    with Checkpoints(seed_dir(run_dir, seed) / CHECKPOINT_DIR, create=False) as ckpts:
+    agent, step = seed_agent(seed_dir(run_dir, seed), template, step)
+    return LoadedAgent(config=cfg, trainer=trainer, agent=agent, step=step)
+
+
+def has_agent(folder: str | pathlib.Path) -> bool:
+    """Whether a seed folder holds an agent to load: a complete checkpoint or a policy.npz."""
+    folder = pathlib.Path(folder)
+    return (folder / POLICY_FILE).is_file() or _checkpointed(folder)
+
+
+def seed_agent(folder: str | pathlib.Path, template, step: int | None = None) -> tuple[Any, int]:
+    """(agent, step) of a seed folder: its newest complete checkpoint (or `step`'s); without a
+    checkpoint (and no `step` asked for), its policy.npz. CheckpointError, naming the files,
+    when neither is there or readable."""
+    folder = pathlib.Path(folder)
+    if step is None and (folder / POLICY_FILE).is_file() and not _checkpointed(folder):
+        return load_policy(folder / POLICY_FILE, template)
+    with Checkpoints(folder / CHECKPOINT_DIR, create=False) as ckpts:
         agent, meta = ckpts.restore_agent(template, step)
-    return LoadedAgent(config=cfg, trainer=trainer, agent=agent, step=int(meta["step"]))
+    return agent, int(meta["step"])
+
+
+def _checkpointed(folder: pathlib.Path) -> bool:
+    if not (folder / CHECKPOINT_DIR).is_dir():
+        return False
+    with Checkpoints(folder / CHECKPOINT_DIR, create=False) as ckpts:
+        return ckpts.latest_step() is not None
 
 
 def save_policy(path: str | pathlib.Path, agent, step: int) -> None:
@@ -139,4 +165,5 @@ def load_teacher(run_dir: str | pathlib.Path, seed: int | None = None) -> tuple[
     return Teacher(config=cfg, agent=agent), record
 
 
-__all__ = ["POLICY_FILE", "LoadedAgent", "load_agent", "load_policy", "load_teacher", "save_policy"]
+__all__ = ["POLICY_FILE", "LoadedAgent", "has_agent", "load_agent", "load_policy", "load_teacher", "save_policy",
+           "seed_agent"]

@@ -84,12 +84,44 @@ def update_inputs(config_name: str, batch: int, size: int) -> tuple[dict, object
     return spec, config, state, random_agent_batch(spec, action_size, batch, config.frame_stack)
 
 
+MATMUL_SIDE = 1024  # the dense-matmul row: float32 n x n by n x n, the cores' reachable FLOP rate
+
+
+def bench_matmul(n: int, matmuls_per_call: int, seconds: float) -> dict:
+    """This machine's dense float32 matmul rate (GFLOP/s): `matmuls_per_call` chained n x n
+    products in one compiled lax.scan (each depends on the last, so none is skipped)."""
+    a = jax.random.normal(jax.random.key(0), (n, n), jnp.float32) / np.sqrt(n)
+
+    def run(c, a):
+        return jax.lax.scan(lambda c, _: (c @ a, None), c, None, length=matmuls_per_call)[0]
+
+    compile_s, per_call = timed(jax.jit(run, donate_argnums=0), jnp.eye(n, dtype=jnp.float32), a,
+                                seconds=seconds, carry=True)
+    return {"rate": 2 * n**3 * matmuls_per_call / per_call / 1e9, "unit": "GFLOP/s", "compile_s": compile_s,
+            "note": f"jnp.dot, float32 {n} x {n}, {matmuls_per_call} chained per call"}
+
+
+def update_flops(state, data, key, step) -> float | None:
+    """FLOPs of one DrQ-v2 update (convolutions forward and backward included), from XLA's cost
+    analysis of its lowered program; None where the backend gives none."""
+    from vtjax.agents import drqv2
+
+    try:
+        cost = jax.jit(drqv2.update).lower(state, data, key, step).cost_analysis()
+    except Exception:  # noqa: BLE001 - not every backend implements it
+        return None
+    cost = cost[0] if isinstance(cost, list) else cost
+    return float(cost["flops"]) if cost and cost.get("flops") else None
+
+
 def bench_agent_update(config_name: str, batch: int, size: int, updates_per_call: int, seconds: float) -> dict:
-    """Flax DrQ-v2 updates/s: `updates_per_call` updates in one compiled lax.scan, state donated."""
+    """Flax DrQ-v2 updates/s: `updates_per_call` updates in one compiled lax.scan, state donated;
+    with the FLOPs of one update and the GFLOP/s they make at that rate."""
     from vtjax.agents import drqv2
 
     spec, config, state, data = update_inputs(config_name, batch, size)
     step = jnp.int32(100_000)
+    flops = update_flops(state, data, jax.random.key(1), step)  # a scan's cost counts its body once
 
     def run(state, data, key):
         def one(s, k):
@@ -99,9 +131,11 @@ def bench_agent_update(config_name: str, batch: int, size: int, updates_per_call
 
     compile_s, per_call = timed(jax.jit(run, donate_argnums=0), state, data, jax.random.key(1),
                                 seconds=seconds, carry=True)
-    return {"rate": updates_per_call / per_call, "unit": "updates/s", "compile_s": compile_s,
+    rate = updates_per_call / per_call
+    flop_note = f"; {flops / 1e9:.2f} GFLOP per update, {flops * rate / 1e9:.1f} GFLOP/s" if flops else ""
+    return {"rate": rate, "unit": "updates/s", "compile_s": compile_s, "flops": flops,
             "note": f"{describe_agent_input(spec, config.frame_stack, config.fusion)}; "
-                    f"compile: scan of {updates_per_call} update(s)"}
+                    f"compile: scan of {updates_per_call} update(s){flop_note}"}
 
 
 def torch_available() -> tuple[bool, str]:
@@ -143,6 +177,8 @@ def bench_torch_update(config_name: str, batch: int, size: int, updates_per_call
 def run(runner, args) -> None:
     have_torch, torch_msg = torch_available()
     size, secs = args.image_size, args.seconds
+    n = 256 if args.quick else MATMUL_SIDE
+    runner.run("agent", f"agent matmul float32 {n}", n, bench_matmul, n, 8, secs)
     for name in args.agent_configs:
         for b in args.agent_batches:
             runner.run("agent", f"agent flax {name} {size}px", b, bench_agent_update, name, b, size,

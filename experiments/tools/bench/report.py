@@ -68,7 +68,7 @@ def _twins(rows: list[dict], section: str, prefix: str, twin: str):
 def ratios(rows: list[dict]) -> list[str]:
     """The side-by-side ratios of this run: vtjax env (each task and policy, its fastest batch)
     vs robosuite, scripted vs random actions, the rounds' per-round ratios, flax update vs torch
-    update."""
+    update and its FLOP rate against the dense-matmul row's."""
     lines = []
     env_rows = [r for r in rows if r["section"] == "env" and r.get("rate") and r.get("task")]
 
@@ -102,6 +102,13 @@ def ratios(rows: list[dict]) -> list[str]:
     for r, other in _twins(rows, "agent", "agent flax", "agent torch"):
         lines.append(f"{r['what'].removeprefix('agent flax ')} DrQ-v2 update, batch {r['batch']}: vtjax / "
                      f"torch {r['rate'] / other['rate']:.2f}x ({r['rate']:.2f} vs {other['rate']:.2f} updates/s)")
+    matmul = next((r for r in rows if r["what"].startswith("agent matmul") and r.get("rate")), None)
+    for r in rows if matmul else ():
+        if r["what"].startswith("agent flax") and r.get("rate") and r.get("flops"):
+            achieved = r["flops"] * r["rate"] / 1e9
+            lines.append(f"{r['what'].removeprefix('agent flax ')} DrQ-v2 update, batch {r['batch']}: "
+                         f"{achieved:.1f} GFLOP/s, {achieved / matmul['rate']:.0%} of this machine's dense float32 "
+                         f"matmul rate ({matmul['rate']:.1f} GFLOP/s, {matmul['what'].removeprefix('agent matmul ')})")
     for r, other in _twins(rows, "distill", "distill bc", "distill rl"):
         lines.append(f"{r['what'].removeprefix('distill bc ')} student update's speed / RL update's, batch {r['batch']}: "
                      f"{r['rate'] / other['rate']:.2f}x ({1000 / r['rate']:.0f} vs {1000 / other['rate']:.0f} ms "
