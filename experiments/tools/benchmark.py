@@ -22,6 +22,9 @@ Sections:
     multipath (camera + tactile, 2 encoders), singlepath (1 encoder on the stacked images)
     and camera-only (DrQ-v2 as published), each next to a PyTorch DrQ-v2 update of the same
     shapes on the CPU (`experiments/tools/torch_drqv2.py`; skipped with a message without torch).
+    Beside them: this machine's dense float32 matmul rate (a chained `jnp.dot` row), each
+    update's FLOPs (XLA's cost analysis) and the share of that rate they reach, and with
+    ``--agent-parts`` each part of the update alone (augment, critic, actor, target).
 * ``train``: `vtjax.train.make_train` env steps/s and updates/s over whole compiled chunks,
     the compile time of ``train_chunk``, and replay bytes per transition.
 * ``distill`` (only on request): a student's behaviour-cloning update (`drqv2.update_bc`, encoder
@@ -100,6 +103,8 @@ def parse_args(argv=None):
                    help=f"comma list of {', '.join(POLICIES)}: the actions the physics, render and env rows are "
                         "carried under (default: both)")
     p.add_argument("--agent-batch", default=None, help="DrQ-v2 update batch sizes (default: 256; --quick: 32)")
+    p.add_argument("--agent-parts", action="store_true",
+                   help="also time each part of the update alone (augment, critic, actor, target) with its FLOPs")
     p.add_argument("--agent-configs", default=",".join(AGENT_CONFIGS),
                    help=f"comma list of {', '.join(AGENT_CONFIGS)} (default: all)")
     p.add_argument("--updates-per-call", type=int, default=None,

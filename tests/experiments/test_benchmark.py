@@ -56,6 +56,21 @@ def test_agent_section_flax_and_torch():
     assert "GFLOP per update" in flax["note"] and "of this machine's dense float32 matmul rate" in text
 
 
+@pytest.mark.slow  # five update programs to compile
+def test_the_update_parts_add_up_to_the_update():
+    # XLA's FLOP count of the four parts, each on the inputs it sees in the update, is the whole
+    # update's (what the update adds: the split of its key and a few means).
+    rows, text = benchmark.benchmark(["--only", "agent", "--agent-batch", "4", "--agent-configs", "camera-only",
+                                      "--agent-parts", *TINY])
+    (whole,) = _rows(rows, "agent flax camera-only")
+    parts = _rows(rows, "agent part")
+    assert [r["part"] for r in parts] == list(agent.UPDATE_PARTS) and all(r["rate"] > 0 for r in parts)
+    assert sum(r["flops"] for r in parts) == pytest.approx(whole["flops"], rel=0.02)
+    assert "its parts alone: augment" in text
+    with pytest.raises(ValueError, match="valid: augment, critic, actor, target"):
+        agent.update_part(None, None, None, None, "encoder")
+
+
 def test_agent_section_without_torch(monkeypatch):
     monkeypatch.setitem(sys.modules, "torch", None)  # `import torch` raises ImportError
     ok, message = agent.torch_available()

@@ -138,6 +138,51 @@ def bench_agent_update(config_name: str, batch: int, size: int, updates_per_call
                     f"compile: scan of {updates_per_call} update(s){flop_note}"}
 
 
+UPDATE_PARTS = ("augment", "critic", "actor", "target")  # drqv2.update's parts, in its order
+
+
+def update_part(state, data, key, step, part: str):
+    """(function, args) of one part of `drqv2.update` on the inputs that part sees there:
+    augment (the shift of obs and next obs), critic (`update_critic`: the target from next obs,
+    encoder and critic forward and backward, Adam), actor (`update_actor` on detached features),
+    target (`update_target`, the critic's moving average)."""
+    from vtjax.agents import drqv2
+
+    if part not in UPDATE_PARTS:
+        raise ValueError(f"unknown update part {part!r}; valid: {', '.join(UPDATE_PARTS)}")
+    config = state.config
+    k_obs, k_next, k_critic, k_actor = jax.random.split(key, 4)
+    if part == "augment":
+        return (lambda d, k1, k2: (drqv2.augment(k1, d["obs"], config), drqv2.augment(k2, d["next_obs"], config)),
+                (data, k_obs, k_next))
+    aug = {**data, "obs": drqv2.augment(k_obs, data["obs"], config),
+           "next_obs": drqv2.augment(k_next, data["next_obs"], config)}
+    if part == "critic":
+        return (lambda s, b, k: drqv2.update_critic(s, b, k, step)), (state, aug, k_critic)
+    if part == "actor":
+        shape = jax.eval_shape(lambda s, b, k: drqv2.update_critic(s, b, k, step)[1], state, aug, k_critic)
+        features = jax.random.normal(jax.random.key(2), shape.shape, shape.dtype)
+        return (lambda s, f, k: drqv2.update_actor(s, f, k, step)), (state, features, k_actor)
+    return drqv2.update_target, (state,)
+
+
+def bench_update_part(config_name: str, batch: int, size: int, part: str, seconds: float) -> dict:
+    """One part of the DrQ-v2 update alone (`update_part`): ms per call and its FLOPs."""
+    _, _, state, data = update_inputs(config_name, batch, size)
+    fn, args = update_part(state, data, jax.random.key(1), jnp.int32(100_000), part)
+    try:
+        cost = jax.jit(fn).lower(*args).cost_analysis()
+        cost = cost[0] if isinstance(cost, list) else cost
+        flops = float(cost["flops"]) if cost and cost.get("flops") else None
+    except Exception:  # noqa: BLE001 - not every backend implements it
+        flops = None
+    compile_s, per_call = timed(jax.jit(fn), *args, seconds=seconds)
+    return {"rate": 1.0 / per_call, "unit": "calls/s", "compile_s": compile_s, "flops": flops, "part": part,
+            "config": config_name,
+            "note": f"{1e3 * per_call:.1f} ms per call" + (f"; {flops / 1e9:.2f} GFLOP, {flops / per_call / 1e9:.1f} GFLOP/s"
+                                                          if flops else "")}
+
+
 def torch_available() -> tuple[bool, str]:
     try:
         import torch
@@ -183,6 +228,9 @@ def run(runner, args) -> None:
         for b in args.agent_batches:
             runner.run("agent", f"agent flax {name} {size}px", b, bench_agent_update, name, b, size,
                        args.updates_per_call, secs)
+            for part in UPDATE_PARTS if args.agent_parts else ():
+                runner.run("agent", f"agent part {part} {name} {size}px", b, bench_update_part, name, b, size, part,
+                           secs)
             label = f"agent torch {name} {size}px"
             if have_torch:
                 runner.run("agent", label, b, bench_torch_update, name, b, size, args.updates_per_call, secs,

@@ -109,6 +109,14 @@ def ratios(rows: list[dict]) -> list[str]:
             lines.append(f"{r['what'].removeprefix('agent flax ')} DrQ-v2 update, batch {r['batch']}: "
                          f"{achieved:.1f} GFLOP/s, {achieved / matmul['rate']:.0%} of this machine's dense float32 "
                          f"matmul rate ({matmul['rate']:.1f} GFLOP/s, {matmul['what'].removeprefix('agent matmul ')})")
+    for whole in [r for r in rows if r["what"].startswith("agent flax") and r.get("rate")]:
+        parts = [r for r in rows if r.get("part") and r.get("rate") and r["batch"] == whole["batch"]
+                 and r["what"].endswith(whole["what"].removeprefix("agent flax "))]
+        if parts:
+            total = sum(1 / r["rate"] for r in parts)
+            lines.append(f"{whole['what'].removeprefix('agent flax ')} DrQ-v2 update, batch {whole['batch']}, its parts alone: "
+                         + ", ".join(f"{r['part']} {1e3 / r['rate']:.0f} ms ({1 / r['rate'] / total:.0%})" for r in parts)
+                         + f"; together {1e3 * total:.0f} ms against {1e3 / whole['rate']:.0f} ms for the whole update")
     for r, other in _twins(rows, "distill", "distill bc", "distill rl"):
         lines.append(f"{r['what'].removeprefix('distill bc ')} student update's speed / RL update's, batch {r['batch']}: "
                      f"{r['rate'] / other['rate']:.2f}x ({1000 / r['rate']:.0f} vs {1000 / other['rate']:.0f} ms "
