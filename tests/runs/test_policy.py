@@ -14,7 +14,7 @@ from vtjax.config import from_dict, make_config, validate
 from vtjax.runs import checkpoint as ckpt
 from vtjax.runs import policy
 
-from .conftest import ACTION_SIZE, frame_spec, random_batch
+from agents.conftest import ACTION_SIZE, frame_spec, random_batch
 
 
 def _template(spec, variant="mp_drqv2_tac_gate"):
