@@ -288,6 +288,26 @@ def episode_keys(key: jax.Array, episodes: int) -> jax.Array:
     return jax.random.split(key, episodes)
 
 
+def rollout(agent: drqv2.AgentState, env, reset_keys: jax.Array, observe=None):
+    """Full episodes of `env` from `reset_keys` (one per episode), in parallel, with the
+    deterministic (mean) action: (the batched states after the last step, `observe(states)` of
+    every step stacked along a leading step axis, or None without `observe`). The episodes of
+    `evaluate` and of the videos; a measurement of them passes its own `observe`."""
+    state = jax.vmap(env.reset)(reset_keys)
+    frames = frame_stack.init(env_frame(state.obs, state.info["contact"]), agent.config.frame_stack)
+    key = jax.random.key(0)  # unused: the mean action draws nothing
+
+    def body(carry, _):
+        state, frames = carry
+        action = drqv2.act(agent, frame_stack.stack_frames(frames), 0, key, eval_mode=True)
+        state = jax.vmap(env.advance)(state, action)
+        frames = frame_stack.push(frames, env_frame(state.obs, state.info["contact"]), state.done)
+        return (state, frames), (None if observe is None else observe(state))
+
+    (state, _), steps = jax.lax.scan(body, (state, frames), None, length=env.horizon)
+    return state, steps
+
+
 def evaluate(agent: drqv2.AgentState, env, key: jax.Array, episodes: int, dr=None) -> dict:
     """`episodes` full episodes of `env` in parallel with the deterministic (mean) action.
 
@@ -299,17 +319,7 @@ def evaluate(agent: drqv2.AgentState, env, key: jax.Array, episodes: int, dr=Non
     check_positive_int(episodes, "episodes")
     if dr is not None:
         env = env.with_dr(dr)
-    state = jax.vmap(env.reset)(episode_keys(key, episodes))
-    frames = frame_stack.init(env_frame(state.obs, state.info["contact"]), agent.config.frame_stack)
-
-    def body(carry, _):
-        state, frames = carry
-        action = drqv2.act(agent, frame_stack.stack_frames(frames), 0, key, eval_mode=True)
-        state = jax.vmap(env.advance)(state, action)
-        frames = frame_stack.push(frames, env_frame(state.obs, state.info["contact"]), state.done)
-        return (state, frames), None
-
-    (state, _), _ = jax.lax.scan(body, (state, frames), None, length=env.horizon)
+    state, _ = rollout(agent, env, episode_keys(key, episodes))
     met = state.metrics
     return {"return": met["return"], "success": met["success_any"], "contacts": met["contacts"]}
 

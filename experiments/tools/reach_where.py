@@ -30,7 +30,6 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from vtjax.agents import drqv2, frame_stack
 from vtjax.cli import Parser, UsageError, count, script_main
 from vtjax.envs import scenes
 from vtjax.envs.base import PAD_CONTACT_DEPTH
@@ -39,7 +38,7 @@ from vtjax.runs.files import write_json
 from vtjax.runs.folders import EVAL_FILE, best_seed, seed_dir
 from vtjax.runs.policy import load_agent
 from vtjax.runs.record import read_record
-from vtjax.train import env_frame, episode_keys
+from vtjax.train import episode_keys, rollout
 
 PROG = "reach_where.py"
 
@@ -69,17 +68,8 @@ def measure(task, data) -> dict:
 def where(agent, env, key: jax.Array, episodes: int) -> dict:
     """`vtjax.train.evaluate`'s episodes, with `measure` at every step (arrays [steps, episodes, ...])."""
     task = env.unwrapped
-    state = jax.vmap(env.reset)(episode_keys(key, episodes))
-    frames = frame_stack.init(env_frame(state.obs, state.info["contact"]), agent.config.frame_stack)
-
-    def body(carry, _):
-        state, frames = carry
-        action = drqv2.act(agent, frame_stack.stack_frames(frames), 0, key, eval_mode=True)
-        state = jax.vmap(env.advance)(state, action)
-        frames = frame_stack.push(frames, env_frame(state.obs, state.info["contact"]), state.done)
-        return (state, frames), jax.vmap(lambda d: measure(task, d))(state.data)
-
-    (state, _), steps = jax.lax.scan(body, (state, frames), None, length=env.horizon)
+    state, steps = rollout(agent, env, episode_keys(key, episodes),
+                           lambda states: jax.vmap(lambda d: measure(task, d))(states.data))
     return {**steps, "success": state.metrics["success_any"], "return": state.metrics["return"]}
 
 

@@ -29,10 +29,9 @@ import numpy as np
 
 from vtjax import render
 from vtjax._checks import check_positive_int
-from vtjax.agents import drqv2, frame_stack
 from vtjax.envs import panda
 from vtjax.render import layout
-from vtjax.train import env_frame
+from vtjax.train import rollout
 
 TARGET_HEIGHT = 192  # pixels of each image in the GIF, at least (integer upscaling)
 CAPTION_H = 14
@@ -55,21 +54,12 @@ def _views(env, state, camera_size: int | None) -> tuple[jax.Array, jax.Array]:
 
 
 def _rollout(agent, env, reset_keys, camera_size):
-    state = jax.vmap(env.reset)(reset_keys)
-    frames = frame_stack.init(env_frame(state.obs, state.info["contact"]), agent.config.frame_stack)
-    key = jax.random.key(0)  # unused by the mean action
-
-    def body(carry, _):
-        state, frames = carry
-        action = drqv2.act(agent, frame_stack.stack_frames(frames), 0, key, eval_mode=True)
-        state = jax.vmap(env.advance)(state, action)
-        frames = frame_stack.push(frames, env_frame(state.obs, state.info["contact"]), state.done)
+    def observe(state):
         cam, tac = _views(env, state, camera_size)
-        out = {"camera": cam, "tactile": tac, "reward": state.reward, "contact": state.info["contact"]}
-        return (state, frames), out
+        return {"camera": cam, "tactile": tac, "reward": state.reward, "contact": state.info["contact"]}
 
-    cam0, tac0 = _views(env, state, camera_size)
-    (state, _), steps = jax.lax.scan(body, (state, frames), None, length=env.horizon)
+    cam0, tac0 = _views(env, jax.vmap(env.reset)(reset_keys), camera_size)
+    state, steps = rollout(agent, env, reset_keys, observe)
     first = {"camera": cam0, "tactile": tac0, "reward": jnp.zeros_like(state.reward),
              "contact": jnp.zeros_like(state.info["contact"])}
     # [T + 1, N, ...] -> [N, T + 1, ...]
