@@ -111,7 +111,10 @@ def load_run(run_dir: pathlib.Path) -> LoadedRun:
 
     # A seed's agent comes from its newest checkpoint, else (a run with --checkpoint-every 0, or
     # cut short before its first checkpoint) from the policy.npz of its newest evaluation.
-    found = [s for s, d in dirs.items() if has_agent(d)]
+    try:
+        found = [s for s, d in dirs.items() if has_agent(d)]
+    except ckpt.CheckpointError as e:
+        raise UsageError(str(e)) from None
     missing = [s for s in seeds if s not in found]
     if not found:
         where = ", ".join(str(d / ckpt.CHECKPOINT_DIR) for d in dirs.values())

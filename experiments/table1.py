@@ -222,7 +222,8 @@ STUDENTS_NOTE = ("These are students distilled from state teachers (run.py --tea
 def markdown(rows: list[list[str]], notes: list[str], missing: list[str], students: bool = False) -> str:
     title = "Distilled students in Table I's layout" if students else "Table I"
     lines = [f"# {title}: evaluation return, mean ± std", "", *([STUDENTS_NOTE, ""] if students else []),
-             "vtjax rows come from evaluation.json of each run (experiments/evaluate.py); paper rows are the "
+             "vtjax rows come from each run's evaluation.json (experiments/evaluate.py), else from its seeds' "
+             "eval.json and protocol.json (the notes say which); paper rows are the "
              "paper's Table I. Training: all seeds x 5 episodes (mean ± std over every episode) after the run's "
              "steps (the paper's: 5 seeds, 500,000 steps); Same / DR Dynamics / DR Visual: the best seed x 10 "
              f"episodes, Same without randomisation. {DASH}: no run or no evaluation (vtjax), not reported (paper).",

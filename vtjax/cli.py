@@ -10,7 +10,6 @@ library refuses) in its main and prints it as one line ``<prog>: error: ...`` wi
 from __future__ import annotations
 
 import argparse
-import pathlib
 import sys
 from collections.abc import Callable
 

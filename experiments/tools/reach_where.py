@@ -23,7 +23,7 @@ import json
 import pathlib
 import sys
 
-import vtjax  # sets CPU XLA flags before jax starts
+import vtjax  # noqa: F401 - sets CPU XLA flags before jax starts
 
 import jax
 import jax.numpy as jnp
@@ -35,7 +35,7 @@ from vtjax.envs import scenes
 from vtjax.envs.base import PAD_CONTACT_DEPTH
 from vtjax.runs.checkpoint import CheckpointError
 from vtjax.runs.files import write_json
-from vtjax.runs.folders import EVAL_FILE, best_seed, seed_dir
+from vtjax.runs.folders import best_final_seed
 from vtjax.runs.policy import load_agent
 from vtjax.runs.record import read_record
 from vtjax.train import episode_keys, rollout
@@ -109,15 +109,9 @@ def _main(argv=None) -> int:
         raise UsageError(str(e)) from None
     if rec.config.task != "tactile_reach":
         raise UsageError(f"{args.run_dir} is a {rec.config.task} run; this measures tactile_reach runs")
-    seed = args.seed
-    if seed is None:
-        means = {}
-        for s in rec.seeds:
-            try:
-                means[s] = float(json.loads((seed_dir(args.run_dir, s) / EVAL_FILE).read_text())["return_mean"])
-            except (OSError, ValueError, KeyError):
-                pass
-        seed = best_seed(means) if means else rec.seeds[0]
+    if args.out is not None and not args.out.absolute().parent.is_dir():
+        raise UsageError(f"--out {args.out}: no folder {args.out.absolute().parent}")
+    seed = best_final_seed(args.run_dir, rec.seeds) if args.seed is None else args.seed
     try:
         loaded = load_agent(args.run_dir, seed=seed)
     except CheckpointError as e:

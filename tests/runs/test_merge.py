@@ -63,7 +63,7 @@ def test_merged_seeds_read_like_the_same_seeds_trained_together(runs, tmp_path):
     (tmp_path / "p2" / "config.json").write_text(json.dumps({**raw, "protocol_episodes": 2}))
     mixed = merge_runs([runs / "s0", tmp_path / "p2"], tmp_path / "mixed")
     assert "protocol_episodes" not in mixed and [m["protocol_episodes"] for m in mixed["merged_from"]] == [0, 2]
-    assert not (tmp_path / "merged.merging").exists()
+    assert "created" in record and not list(tmp_path.glob(".merged.merging-*"))
 
 
 def test_what_cannot_be_merged_is_refused_and_nothing_is_written(runs, tmp_path):
@@ -92,12 +92,24 @@ def test_what_cannot_be_merged_is_refused_and_nothing_is_written(runs, tmp_path)
     (clash / "videos" / "same_seed3_ep0.gif").write_bytes(b"x")
     with pytest.raises(RunError, match=r"same_seed3_ep0.gif is in both"):
         merge_runs([runs / "s3", clash], out)
-    assert not out.exists()
+    assert not out.exists() and not list(tmp_path.glob(".merged.merging-*"))
     out.mkdir()
     (out / "mine.txt").write_text("keep")
     with pytest.raises(RunFolderExists, match="already exists and is not empty"):
         merge_runs([runs / "s0", runs / "s3"], out)
     assert [p.name for p in out.iterdir()] == ["mine.txt"]
+
+
+def test_a_failed_copy_leaves_nothing_behind(runs, tmp_path, monkeypatch):
+    import vtjax.runs.merge as merge_module
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(merge_module.shutil, "copytree", full)
+    nested = tmp_path / "new" / "deeper" / "merged"
+    with pytest.raises(RunError, match=r"cannot merge into .*merged: .*No space left"):
+        merge_runs([runs / "s0", runs / "s3"], nested)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_the_script_merges_and_refuses_with_exit_status_2(runs, tmp_path, capsys):

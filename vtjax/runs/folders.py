@@ -28,7 +28,7 @@ from vtjax.paper import COLUMN_BY_KEY, PROTOCOL_DR, PROTOCOL_LABELS, PROTOCOLS, 
 
 CONFIG_FILE, EVALUATION_FILE, EVAL_FILE = "config.json", "evaluation.json", "eval.json"
 METRICS_CSV, METRICS_JSONL = "metrics.csv", "metrics.jsonl"  # one row per chunk
-CHECKPOINT_DIR, POLICY_FILE = "checkpoints", "policy.npz"  # vtjax.runs.checkpoint writes both
+CHECKPOINT_DIR, POLICY_FILE = "checkpoints", "policy.npz"  # checkpoint.Checkpoints and policy.save_policy write them
 PROTOCOL_FILE = "protocol.json"  # a seed's final agent under each protocol (run.py --protocol-episodes)
 VIDEO_DIR = "videos"  # GIFs and mp4s: run.py's final evaluation, evaluate.py --videos
 def record_seeds(data: dict) -> tuple[int, ...]:
@@ -60,6 +60,19 @@ def run_summary(finals: dict) -> dict:
             "success_rate": sum(f["success_rate"] for f in finals.values()) / len(finals),
             "per_seed": {str(s): {k: f[k] for k in ("return_mean", "return_std", "success_rate", "contacts_mean")}
                          for s, f in finals.items()}}
+
+
+def final_return(run_dir: str | pathlib.Path, seed: int) -> float | None:
+    """The mean return of a seed's final evaluation (its eval.json), None if missing or unreadable."""
+    data = _read_json(seed_dir(run_dir, seed) / EVAL_FILE)
+    value = data.get("return_mean") if isinstance(data, dict) else None
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def best_final_seed(run_dir: str | pathlib.Path, seeds) -> int:
+    """`best_seed` of the seeds' final evaluations; the first seed where none is readable."""
+    means = {s: score for s in seeds if (score := final_return(run_dir, s)) is not None}
+    return best_seed(means) if means else seeds[0]
 
 
 def seed_dir(run_dir: str | pathlib.Path, seed: int) -> pathlib.Path:

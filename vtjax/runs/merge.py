@@ -2,8 +2,10 @@
 
     merge_runs(["gpu/door_s0", "gpu/door_s1", "gpu/door_s2"], "runs/door_vtp_mp")
 
-Each source is a finished run folder of the same config (its seed aside) and the same run
-options that change what its files hold (protocol episodes, a student's teacher). The new folder
+Each source is a finished run folder of the same config (its seed aside) and the same
+teacher, for students. The other run options (preset, videos, checkpoints kept, seed layout,
+TensorBoard) are the first source's, unchecked: they change how a run was made, not what its
+seed folders hold. The new folder
 has run.py's layout, as if the seeds had trained together: each source's `seed_<n>/` copied
 whole, their `videos/`, a config.json whose "seeds" are the union (the config's seed the first)
 and whose "merged_from" names each source with its command, commit, host, versions and
@@ -19,6 +21,7 @@ import json
 import os
 import pathlib
 import shutil
+import tempfile
 
 from vtjax.config import to_dict
 from vtjax.runs.checkpoint import CheckpointError
@@ -39,7 +42,7 @@ def merge_runs(sources, out) -> dict:
     RunError, with nothing written, for fewer than two sources, a source that is not a
     readable run folder or has a seed without its final evaluation, configs or options that
     differ beyond the seed, a seed in two sources, a video in two sources, or an `out` that
-    holds files."""
+    holds files; a failure to read or write a file is a RunError too."""
     sources = [pathlib.Path(s) for s in sources]
     out = pathlib.Path(out)
     if len(sources) < 2:
@@ -70,7 +73,6 @@ def merge_runs(sources, out) -> dict:
 
     seeds = sorted(owner)
     record = {**first.data, "config": to_dict(dataclasses.replace(first.config, seed=seeds[0])), "seeds": seeds,
-              "created": now(),
               "merged_from": [{"path": str(rec.path), "seeds": list(rec.seeds), **{k: rec.data[k] for k in SOURCE_FIELDS
                                                                                   if k in rec.data}}
                               for rec in records]}
@@ -78,11 +80,17 @@ def merge_runs(sources, out) -> dict:
         agreed = key == "protocol_episodes" and len({json.dumps(rec.data.get(key)) for rec in records}) == 1
         if not agreed:
             record.pop(key, None)
-    # Built beside `out` and renamed into place, so a failure leaves no half-merged folder.
-    tmp = out.with_name(out.name + ".merging")
-    shutil.rmtree(tmp, ignore_errors=True)
+    record["created"] = now()
+    parent = out.absolute().parent
+    made = [p for p in (parent, *parent.parents) if not p.exists()]  # folders to remove again on failure
     try:
-        tmp.mkdir(parents=True)
+        parent.mkdir(parents=True, exist_ok=True)
+        # Built beside `out` in a folder of its own and renamed into place: a failure leaves no
+        # half-merged folder, and nothing of the user's is touched.
+        tmp = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.merging-", dir=parent))
+    except OSError as e:
+        raise RunError(f"cannot merge into {out}: {e}") from None
+    try:
         for seed in seeds:
             shutil.copytree(seed_dir(owner[seed], seed), seed_dir(tmp, seed))
         for name, path in videos.items():
@@ -93,8 +101,15 @@ def merge_runs(sources, out) -> dict:
         if out.exists():
             out.rmdir()  # empty: check_new_folder said so
         os.replace(tmp, out)
-    except BaseException:
+    except BaseException as e:
         shutil.rmtree(tmp, ignore_errors=True)
+        for folder in made:  # innermost first
+            try:
+                folder.rmdir()
+            except OSError:
+                break
+        if isinstance(e, OSError):
+            raise RunError(f"cannot merge into {out}: {e}") from None
         raise
     return record
 
@@ -130,7 +145,11 @@ def _videos(sources) -> dict[str, pathlib.Path]:
     found: dict[str, pathlib.Path] = {}
     for src in sources:
         folder = src / VIDEO_DIR
-        for path in sorted(folder.iterdir()) if folder.is_dir() else ():
+        try:
+            paths = sorted(folder.iterdir()) if folder.is_dir() else []
+        except OSError as e:
+            raise RunError(f"cannot merge: {folder}: {e}") from None
+        for path in paths:
             if path.name in found:
                 raise RunError(f"cannot merge: {path.name} is in both {found[path.name].parent} and {folder}")
             found[path.name] = path

@@ -14,7 +14,6 @@ Failures to find or read either raise `vtjax.runs.checkpoint.CheckpointError`, n
 from __future__ import annotations
 
 import hashlib
-import json
 import pathlib
 import zipfile
 import zlib
@@ -26,7 +25,7 @@ import numpy as np
 from vtjax.agents.drqv2 import policy_only
 from vtjax.distill import Teacher
 from vtjax.runs.checkpoint import CheckpointError, Checkpoints, leaf_name
-from vtjax.runs.folders import CHECKPOINT_DIR, EVAL_FILE, POLICY_FILE, best_seed, seed_dir
+from vtjax.runs.folders import CHECKPOINT_DIR, POLICY_FILE, best_final_seed, seed_dir
 from vtjax.runs.record import read_record
 from vtjax.train import make_train
 
@@ -73,6 +72,8 @@ def seed_agent(folder: str | pathlib.Path, template, step: int | None = None) ->
     folder = pathlib.Path(folder)
     if step is None and (folder / POLICY_FILE).is_file() and not _checkpointed(folder):
         return load_policy(folder / POLICY_FILE, template)
+    if step is None and not (folder / CHECKPOINT_DIR).is_dir():
+        raise CheckpointError(f"no agent in {folder}: neither {CHECKPOINT_DIR}/ nor {POLICY_FILE}")
     with Checkpoints(folder / CHECKPOINT_DIR, create=False) as ckpts:
         agent, meta = ckpts.restore_agent(template, step)
     return agent, int(meta["step"])
@@ -135,17 +136,9 @@ def load_policy(path: str | pathlib.Path, template_agent) -> tuple[Any, int]:
     return template.replace(params=params), step
 
 
-def _final_return(run_dir: pathlib.Path, seed: int) -> float | None:
-    """The mean return of a seed's final evaluation (its eval.json), None if unreadable."""
-    try:
-        return float(json.loads((seed_dir(run_dir, seed) / EVAL_FILE).read_text())["return_mean"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
-
 def load_teacher(run_dir: str | pathlib.Path, seed: int | None = None) -> tuple[Teacher, dict]:
     """A distillation teacher from a run folder: its config and the policy.npz of `seed` (default:
-    the seed with the best final evaluation return, `folders.best_seed`), with the record
+    the seed with the best final evaluation return, `folders.best_final_seed`), with the record
     a student's config.json keeps of it: {"run", "seed", "step", "policy_sha256", "config"}.
 
     CheckpointError, naming the file, when the folder, its config.json or the policy file is
@@ -154,8 +147,7 @@ def load_teacher(run_dir: str | pathlib.Path, seed: int | None = None) -> tuple[
     run_dir = pathlib.Path(run_dir)
     rec = read_record(run_dir)
     if seed is None:
-        means = {s: score for s in rec.seeds if (score := _final_return(run_dir, s)) is not None}
-        seed = best_seed(means) if means else rec.seeds[0]
+        seed = best_final_seed(run_dir, rec.seeds)
     cfg = rec.seed_config(seed)
     path = seed_dir(run_dir, seed) / POLICY_FILE
     template = jax.eval_shape(make_train(cfg).init, jax.random.key(0)).agent

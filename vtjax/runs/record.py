@@ -65,7 +65,7 @@ def finished(run_dir: pathlib.Path, steps: int) -> dict | None:
 PACKAGES = ("vtjax", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "mujoco", "mujoco-mjx", "numpy", "tqdm",
             "tensorboardX")
 RESUMABLE = ("num_train_steps",)  # config fields a resume may change
-SOURCE = pathlib.Path(__file__).resolve().parent.parent  # the checkout vtjax runs from, for its git commit
+SOURCE = pathlib.Path(__file__).resolve().parents[2]  # the checkout vtjax runs from, for its git commit
 
 
 def versions() -> dict:

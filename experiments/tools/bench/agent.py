@@ -89,11 +89,14 @@ MATMUL_SIDE = 1024  # the dense-matmul row: float32 n x n by n x n, the cores' r
 
 def bench_matmul(n: int, matmuls_per_call: int, seconds: float) -> dict:
     """This machine's dense float32 matmul rate (GFLOP/s): `matmuls_per_call` chained n x n
-    products in one compiled lax.scan (each depends on the last, so none is skipped)."""
-    a = jax.random.normal(jax.random.key(0), (n, n), jnp.float32) / np.sqrt(n)
+    products in one compiled lax.scan (each depends on the last, so none is skipped), by an
+    orthogonal matrix so that the values stay finite however many calls run, at full float32
+    precision (no TF32 on a GPU)."""
+    a = jnp.linalg.qr(jax.random.normal(jax.random.key(0), (n, n), jnp.float32))[0]
 
     def run(c, a):
-        return jax.lax.scan(lambda c, _: (c @ a, None), c, None, length=matmuls_per_call)[0]
+        step = lambda c, _: (jnp.dot(c, a, precision=jax.lax.Precision.HIGHEST), None)  # noqa: E731
+        return jax.lax.scan(step, c, None, length=matmuls_per_call)[0]
 
     compile_s, per_call = timed(jax.jit(run, donate_argnums=0), jnp.eye(n, dtype=jnp.float32), a,
                                 seconds=seconds, carry=True)
