@@ -288,12 +288,12 @@ def episode_keys(key: jax.Array, episodes: int) -> jax.Array:
     return jax.random.split(key, episodes)
 
 
-def rollout(agent: drqv2.AgentState, env, reset_keys: jax.Array, observe=None):
-    """Full episodes of `env` from `reset_keys` (one per episode), in parallel, with the
-    deterministic (mean) action: (the batched states after the last step, `observe(states)` of
-    every step stacked along a leading step axis, or None without `observe`). The episodes of
-    `evaluate` and of the videos; a measurement of them passes its own `observe`."""
-    state = jax.vmap(env.reset)(reset_keys)
+def rollout(agent: drqv2.AgentState, env, state, observe=None):
+    """Full episodes of `env` from the batched reset states `state` (`jax.vmap(env.reset)`), in
+    parallel, with the deterministic (mean) action: (the batched states after the last step,
+    `observe(states)` of every step stacked along a leading step axis, or None without
+    `observe`). The episodes of `evaluate` and of the videos; a measurement of them passes its
+    own `observe`."""
     frames = frame_stack.init(env_frame(state.obs, state.info["contact"]), agent.config.frame_stack)
     key = jax.random.key(0)  # unused: the mean action draws nothing
 
@@ -319,7 +319,7 @@ def evaluate(agent: drqv2.AgentState, env, key: jax.Array, episodes: int, dr=Non
     check_positive_int(episodes, "episodes")
     if dr is not None:
         env = env.with_dr(dr)
-    state, _ = rollout(agent, env, episode_keys(key, episodes))
+    state, _ = rollout(agent, env, jax.vmap(env.reset)(episode_keys(key, episodes)))
     met = state.metrics
     return {"return": met["return"], "success": met["success_any"], "contacts": met["contacts"]}
 

@@ -68,7 +68,7 @@ def measure(task, data) -> dict:
 def where(agent, env, key: jax.Array, episodes: int) -> dict:
     """`vtjax.train.evaluate`'s episodes, with `measure` at every step (arrays [steps, episodes, ...])."""
     task = env.unwrapped
-    state, steps = rollout(agent, env, episode_keys(key, episodes),
+    state, steps = rollout(agent, env, jax.vmap(env.reset)(episode_keys(key, episodes)),
                            lambda states: jax.vmap(lambda d: measure(task, d))(states.data))
     return {**steps, "success": state.metrics["success_any"], "return": state.metrics["return"]}
 

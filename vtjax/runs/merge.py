@@ -5,13 +5,12 @@
 Each source is a finished run folder of the same config (its seed aside) and the same
 teacher, for students. The other run options (preset, videos, checkpoints kept, seed layout,
 TensorBoard) are the first source's, unchecked: they change how a run was made, not what its
-seed folders hold. The new folder
-has run.py's layout, as if the seeds had trained together: each source's `seed_<n>/` copied
-whole, their `videos/`, a config.json whose "seeds" are the union (the config's seed the first)
-and whose "merged_from" names each source with its command, commit, host, versions and
-protocol episodes (kept at the top too where all agree), and the run's eval.json computed as
-the loop computes it. Nothing is written unless every check passes,
-and nothing is overwritten: the new folder must be absent or empty.
+seed folders hold. The new folder has run.py's layout, as if the seeds had trained together:
+each source's `seed_<n>/` copied whole, their `videos/`, a config.json whose "seeds" are the
+union (the config's seed the first) and whose "merged_from" names each source with its
+command, commit, host, versions and protocol episodes (kept at the top too where all agree),
+and the run's eval.json computed as the loop computes it. Nothing is written unless every
+check passes, and nothing is overwritten: the new folder must be absent or empty.
 """
 
 from __future__ import annotations

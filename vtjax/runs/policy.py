@@ -70,13 +70,15 @@ def seed_agent(folder: str | pathlib.Path, template, step: int | None = None) ->
     checkpoint (and no `step` asked for), its policy.npz. CheckpointError, naming the files,
     when neither is there or readable."""
     folder = pathlib.Path(folder)
-    if step is None and (folder / POLICY_FILE).is_file() and not _checkpointed(folder):
-        return load_policy(folder / POLICY_FILE, template)
-    if step is None and not (folder / CHECKPOINT_DIR).is_dir():
+    policy_file = folder / POLICY_FILE
+    if step is not None or (folder / CHECKPOINT_DIR).is_dir():
+        with Checkpoints(folder / CHECKPOINT_DIR, create=False) as ckpts:
+            if step is not None or ckpts.latest_step() is not None or not policy_file.is_file():
+                agent, meta = ckpts.restore_agent(template, step)
+                return agent, int(meta["step"])
+    if not policy_file.is_file():
         raise CheckpointError(f"no agent in {folder}: neither {CHECKPOINT_DIR}/ nor {POLICY_FILE}")
-    with Checkpoints(folder / CHECKPOINT_DIR, create=False) as ckpts:
-        agent, meta = ckpts.restore_agent(template, step)
-    return agent, int(meta["step"])
+    return load_policy(policy_file, template)
 
 
 def _checkpointed(folder: pathlib.Path) -> bool:

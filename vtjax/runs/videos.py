@@ -58,8 +58,9 @@ def _rollout(agent, env, reset_keys, camera_size):
         cam, tac = _views(env, state, camera_size)
         return {"camera": cam, "tactile": tac, "reward": state.reward, "contact": state.info["contact"]}
 
-    cam0, tac0 = _views(env, jax.vmap(env.reset)(reset_keys), camera_size)
-    state, steps = rollout(agent, env, reset_keys, observe)
+    start = jax.vmap(env.reset)(reset_keys)
+    cam0, tac0 = _views(env, start, camera_size)
+    state, steps = rollout(agent, env, start, observe)
     first = {"camera": cam0, "tactile": tac0, "reward": jnp.zeros_like(state.reward),
              "contact": jnp.zeros_like(state.info["contact"])}
     # [T + 1, N, ...] -> [N, T + 1, ...]
